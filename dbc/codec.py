@@ -1,0 +1,282 @@
+"""Fast frame codecs compiled from the DBC at start-up.
+
+cantools is the reference: the DBC is loaded with cantools, and for every message whose
+signals are byte-aligned little-endian integers of 8, 16 or 32 bits (or IEEE floats) a
+``struct``-based encoder and decoder is generated once (Python source compiled with
+``exec``), so that the per-sample path costs one ``pack``/``unpack`` plus the scaling.
+Messages of any other layout fall back to cantools' own ``encode``/``decode``. Golden-vector
+tests (``tests/test_dbc.py``) check both against cantools for every frame.
+
+Values are physical values (after factor and offset) in the DBC's signal order. On encode
+a value outside the signal's raw range saturates at the range (as a CAN producer does)
+instead of raising; a NaN encodes as 0.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cantools
+from cantools.database.can import Message
+
+from dbc import DBC_PATH
+
+
+class DbcError(ValueError):
+    """The DBC file cannot be loaded or does not match what the rig expects."""
+
+
+class FrameDecodeError(ValueError):
+    """A frame's payload does not fit its message definition (too short, wrong layout)."""
+
+
+_INT_FMT = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h",
+            (32, False): "I", (32, True): "i", (64, False): "Q", (64, True): "q"}
+
+
+@dataclass(frozen=True)
+class SignalLayout:
+    """Where a signal sits in the payload and how raw maps to physical: phys = raw*scale+offset."""
+
+    name: str
+    start_byte: int
+    fmt: str
+    scale: float
+    offset: float
+    is_float: bool
+    raw_min: float
+    raw_max: float
+
+
+def _layout(message: Message) -> list[SignalLayout] | None:
+    """Byte-aligned struct layout of a message, or None if it needs the generic codec."""
+    if message.is_multiplexed() or message.is_container:
+        return None
+    out = []
+    for s in message.signals:
+        if s.byte_order != "little_endian" or s.start % 8 != 0:
+            return None
+        if s.is_float:
+            fmt = {32: "f", 64: "d"}.get(s.length)
+            raw_min, raw_max = -math.inf, math.inf
+        else:
+            fmt = _INT_FMT.get((s.length, s.is_signed))
+            if s.is_signed:
+                raw_min, raw_max = -(1 << (s.length - 1)), (1 << (s.length - 1)) - 1
+            else:
+                raw_min, raw_max = 0, (1 << s.length) - 1
+        if fmt is None:
+            return None
+        out.append(SignalLayout(s.name, s.start // 8, fmt, float(s.scale), float(s.offset),
+                                s.is_float, raw_min, raw_max))
+    out.sort(key=lambda sl: sl.start_byte)
+    pos = 0
+    for sl in out:
+        if sl.start_byte < pos:
+            return None  # overlapping signals
+        pos = sl.start_byte + struct.calcsize("<" + sl.fmt)
+    if pos > message.length:
+        return None
+    return out
+
+
+class MessageCodec:
+    """Encoder and decoder of one DBC message.
+
+    ``encode(*values)`` takes physical values in :attr:`signal_names` order and returns the
+    payload (``message.length`` bytes); ``decode(data)`` returns the physical values in the
+    same order. Integer signals with factor 1 and offset 0 decode to ``int``.
+    """
+
+    def __init__(self, message: Message) -> None:
+        self.message = message
+        self.name: str = message.name
+        self.frame_id: int = message.frame_id
+        self.length: int = message.length
+        self.is_fd: bool = bool(message.is_fd)
+        self.is_extended_id: bool = bool(message.is_extended_frame)
+        self.signal_names: tuple[str, ...] = tuple(s.name for s in message.signals)
+        self.index: dict[str, int] = {n: i for i, n in enumerate(self.signal_names)}
+        layout = _layout(message)
+        self.compiled = layout is not None
+        if layout is None:
+            self.encode: Callable[..., bytes] = self._generic_encode
+            self.decode: Callable[[bytes | bytearray], tuple] = self._generic_decode
+        else:
+            self._build(layout)
+
+    # -- compiled path ---------------------------------------------------------------
+    def _build(self, layout: list[SignalLayout]) -> None:
+        fmt, pos, order = "<", 0, []
+        for sl in layout:
+            if sl.start_byte > pos:
+                fmt += f"{sl.start_byte - pos}x"
+            fmt += sl.fmt
+            pos = sl.start_byte + struct.calcsize("<" + sl.fmt)
+            order.append(sl)
+        if pos < self.length:
+            fmt += f"{self.length - pos}x"
+        st = struct.Struct(fmt)
+        self._layout = order
+        # Positions of the DBC-ordered signals in payload order.
+        payload_pos = {sl.name: i for i, sl in enumerate(order)}
+        names = [f"v{self.index[sl.name]}" for sl in order]
+        enc_args = ", ".join(f"v{i}" for i in range(len(self.signal_names)))
+
+        def enc_expr(sl: SignalLayout) -> str:
+            v = f"v{self.index[sl.name]}"
+            if sl.is_float:
+                if sl.scale == 1.0 and sl.offset == 0.0:
+                    return v
+                return f"(({v} - {sl.offset!r}) / {sl.scale!r})"
+            if sl.offset != 0.0:
+                return f"_r(({v} - {sl.offset!r}) / {sl.scale!r})"
+            if sl.scale != 1.0:
+                return f"_r({v} / {sl.scale!r})"
+            return f"_r({v})"
+
+        def dec_expr(sl: SignalLayout) -> str:
+            r = f"r{payload_pos[sl.name]}"
+            if sl.scale == 1.0 and sl.offset == 0.0:
+                return r
+            if sl.offset == 0.0:
+                return f"{r} * {sl.scale!r}"
+            return f"{r} * {sl.scale!r} + {sl.offset!r}"
+
+        raws = ", ".join(f"r{i}" for i in range(len(order)))
+        dec_values = ", ".join(dec_expr(next(s for s in order if s.name == n))
+                               for n in self.signal_names)
+        src = (
+            f"def encode({enc_args}):\n"
+            f"    try:\n"
+            f"        return _pack({', '.join(enc_expr(sl) for sl in order)})\n"
+            f"    except (_error, ValueError, OverflowError, TypeError):\n"
+            f"        return _saturating(({enc_args},))\n"
+            f"def decode(data):\n"
+            f"    try:\n"
+            f"        {raws}, = _unpack(data)\n"
+            f"    except _error as exc:\n"
+            f"        raise _DecodeError(_NAME + ': ' + str(exc)) from None\n"
+            f"    return ({dec_values},)\n"
+        )
+        del names
+        ns: dict[str, Any] = {
+            "_pack": st.pack, "_unpack": st.unpack_from, "_r": round, "_error": struct.error,
+            "_saturating": self._saturating_encode, "_DecodeError": FrameDecodeError,
+            "_NAME": self.name,
+        }
+        exec(compile(src, f"<codec {self.name}>", "exec"), ns)
+        self._struct = st
+        self.encode = ns["encode"]
+        self.decode = ns["decode"]
+        self.source = src
+
+    def _saturating_encode(self, values: Sequence[float]) -> bytes:
+        if len(values) != len(self.signal_names):
+            raise TypeError(f"{self.name}: expected {len(self.signal_names)} values, got {len(values)}")
+        raw = []
+        for sl in self._layout:
+            v = float(values[self.index[sl.name]])
+            if math.isnan(v):
+                v = 0.0
+            x = (v - sl.offset) / sl.scale
+            if not sl.is_float:
+                x = round(min(max(x, sl.raw_min), sl.raw_max)) if math.isfinite(x) else (
+                    sl.raw_max if x > 0 else sl.raw_min)
+            raw.append(x)
+        return self._struct.pack(*raw)
+
+    # -- generic path (cantools) ----------------------------------------------------
+    def _generic_encode(self, *values: float) -> bytes:
+        data = dict(zip(self.signal_names, values, strict=True))
+        return bytes(self.message.encode(data, strict=False, padding=False))
+
+    def _generic_decode(self, data: bytes | bytearray) -> tuple:
+        try:
+            d = self.message.decode(bytes(data), decode_choices=False, scaling=True)
+        except Exception as exc:  # cantools raises several types
+            raise FrameDecodeError(f"{self.name}: {exc}") from None
+        return tuple(d[n] for n in self.signal_names)
+
+    # -- convenience ------------------------------------------------------------------
+    def encode_dict(self, values: Mapping[str, float]) -> bytes:
+        """Encode from a mapping; missing signals encode as 0, unknown names raise."""
+        unknown = set(values) - set(self.signal_names)
+        if unknown:
+            raise KeyError(f"{self.name}: unknown signal(s) {sorted(unknown)}")
+        return self.encode(*(values.get(n, 0) for n in self.signal_names))
+
+    def decode_dict(self, data: bytes | bytearray) -> dict[str, float]:
+        return dict(zip(self.signal_names, self.decode(data), strict=True))
+
+
+# The frames and signals the nodes rely on; checked when a DBC is loaded (a mismatching
+# DBC gets a clear error naming what is missing instead of a KeyError mid-run).
+REQUIRED: dict[str, tuple[str, ...]] = {
+    "BENCH_Meas": ("Meas_Seq", "Meas_IaAdc", "Meas_IbAdc", "Meas_EncCount",
+                   "Meas_TorqueAdc", "Meas_VdcAdc", "Meas_BenchState"),
+    "TGT_Pwm": ("Pwm_Seq", "Pwm_DutyA", "Pwm_DutyB", "Pwm_DutyC", "Pwm_Enable", "Pwm_BrakeCmd"),
+    "HIL_Ref": ("Ref_Seq", "Ref_Mode", "Ref_Speed", "Ref_Flux", "Ref_Load"),
+    "HIL_Param": ("Param_Seq", "Param_Node", "Param_Id", "Param_Value"),
+    "TGT_Telemetry": ("Tel_Seq", "Tel_State", "Tel_Fault", "Tel_Turnaround", "Tel_Overruns",
+                      "Tel_SpeedMeas", "Tel_SpeedEst", "Tel_FluxEst", "Tel_SpeedEst2",
+                      "Tel_FluxEst2", "Tel_IsdRef", "Tel_IsqRef", "Tel_Isd", "Tel_Isq"),
+    "BENCH_Truth": ("Tru_Seq", "Tru_Speed", "Tru_Theta", "Tru_Te", "Tru_Load", "Tru_PsiA",
+                    "Tru_PsiB", "Tru_IsA", "Tru_IsB", "Tru_UsA", "Tru_UsB"),
+    "BENCH_Status": ("BenchSts_Seq", "BenchSts_Sample", "BenchSts_State", "BenchSts_Fault"),
+    "TGT_Status": ("TgtSts_Seq", "TgtSts_Sample", "TgtSts_State", "TgtSts_Fault"),
+    "HIL_Status": ("HilSts_Seq", "HilSts_Sample", "HilSts_State", "HilSts_Fault"),
+}
+
+
+class RigCodec:
+    """All message codecs of a DBC, by name and by frame ID, checked against :data:`REQUIRED`."""
+
+    def __init__(self, path: str | Path = DBC_PATH, required: Mapping[str, Iterable[str]] = REQUIRED):
+        self.path = Path(path)
+        try:
+            self.db = cantools.database.load_file(str(self.path), strict=True)
+        except FileNotFoundError:
+            raise DbcError(f"DBC file not found: {self.path}") from None
+        except Exception as exc:
+            raise DbcError(f"cannot load DBC {self.path}: {exc}") from None
+        self.by_name: dict[str, MessageCodec] = {}
+        self.by_id: dict[int, MessageCodec] = {}
+        for m in self.db.messages:
+            c = MessageCodec(m)
+            self.by_name[m.name] = c
+            self.by_id[m.frame_id] = c
+        self._check(required)
+        attrs = self.db.dbc.attributes if self.db.dbc is not None else {}
+        self.nominal_bitrate = int(attrs["Baudrate"].value) if "Baudrate" in attrs else 1_000_000
+        self.data_bitrate = int(attrs["BaudrateFD"].value) if "BaudrateFD" in attrs else 5_000_000
+
+    def _check(self, required: Mapping[str, Iterable[str]]) -> None:
+        problems = []
+        for name, sigs in required.items():
+            c = self.by_name.get(name)
+            if c is None:
+                problems.append(f"message {name} is missing")
+                continue
+            missing = [s for s in sigs if s not in c.index]
+            if missing:
+                problems.append(f"message {name} lacks signal(s) {', '.join(missing)}")
+            if not c.is_fd and c.length > 8:
+                problems.append(f"message {name} is {c.length} bytes but not CAN FD")
+        if problems:
+            raise DbcError(f"{self.path}: does not match the rig: " + "; ".join(problems))
+
+    def __getitem__(self, name: str) -> MessageCodec:
+        return self.by_name[name]
+
+    def decode_frame(self, frame_id: int, data: bytes | bytearray) -> tuple[str, dict[str, float]] | None:
+        """Decode any frame to (message name, signals), or None for an unknown ID."""
+        c = self.by_id.get(frame_id)
+        if c is None:
+            return None
+        return c.name, c.decode_dict(data)

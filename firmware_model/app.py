@@ -1,0 +1,220 @@
+"""The target's per-sample algorithm: scaling, estimators, state machine, FOC, duties.
+
+A plain object: ``step`` takes the raw numbers of one measurement frame and leaves the
+duties and telemetry values in attributes. No I/O, no clock (the node measures time).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+from firmware_model.boards import BoardProfile
+from firmware_model.estimators import Estimator, make_estimator
+from firmware_model.estimators.current_model import CurrentModelObserver
+from firmware_model.foc import FieldOrientedController, FocConfig
+from firmware_model.machine_model import MotorModel
+from firmware_model.modulation import duties_to_voltage, svpwm_duties
+from firmware_model.speed_sensor import EncoderSpeed
+
+_INV_SQRT3 = 0.5773502691896258
+
+# Target states (DBC value table of Tel_State / TgtSts_State).
+OFF, FLUXING, RUN, SAFE, FAULT = 0, 1, 2, 3, 4
+# Reference modes (Ref_Mode).
+MODE_OFF, MODE_FLUX, MODE_RUN = 0, 1, 2
+
+# Runtime-tunable parameters (DBC value table of Param_Id) that live on the target.
+TARGET_PARAMS = {16: "est.R_s", 17: "est.R_R", 18: "est.L_M", 19: "est.L_sigma",
+                 32: "ctrl.speed_kp", 33: "ctrl.speed_ki"}
+
+
+@dataclass(frozen=True)
+class SensorCalibration:
+    """The firmware's calibration of the bench's sensors (gain in V per unit, offset in V)."""
+
+    current_gain: float = 1.0      # V/A
+    current_offset: float = 0.0
+    torque_gain: float = 1.0       # V/(N m)
+    torque_offset: float = 0.0
+    vdc_gain: float = 0.01         # V/V
+    vdc_offset: float = 0.0
+    encoder_lines: int = 2048
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    board: BoardProfile
+    model: MotorModel
+    foc: FocConfig = field(default_factory=FocConfig)
+    estimators: tuple[str, ...] = ()
+    estimator_options: dict = field(default_factory=dict)
+    feedback: str = "encoder"
+    calibration: SensorCalibration = field(default_factory=SensorCalibration)
+    fluxing_time: float = 0.5      # s, minimum time in FLUXING before the speed loop closes
+    flux_ready: float = 0.9        # fraction of the flux reference that ends fluxing
+    speed_window: float = 2e-3     # s, encoder difference window
+    speed_tau: float = 2e-3        # s, encoder speed low-pass
+
+
+class TargetApplication:
+    """Field-oriented speed control closed on the encoder or on any estimator."""
+
+    def __init__(self, cfg: TargetConfig) -> None:
+        self.cfg = cfg
+        self.T_s = T_s = cfg.board.T_s
+        self.model = cfg.model
+        cal = cfg.calibration
+        adc = cfg.board.adc
+        self._i_k = adc.lsb / cal.current_gain
+        self._i_0 = (0.5 * (adc.v_max + adc.v_min) - cal.current_offset) / cal.current_gain
+        self._T_k = adc.lsb / cal.torque_gain
+        self._T_0 = (0.5 * (adc.v_max + adc.v_min) - cal.torque_offset) / cal.torque_gain
+        self._v_k = adc.lsb / cal.vdc_gain
+        self._v_0 = (0.5 * (adc.v_max + adc.v_min) - cal.vdc_offset) / cal.vdc_gain
+        self.speed = EncoderSpeed(cal.encoder_lines, cfg.board.encoder_counter_bits, T_s,
+                                  cfg.speed_window, cfg.speed_tau)
+        self.flux_observer = CurrentModelObserver(cfg.model, T_s)
+        self.estimators: list[Estimator] = [
+            make_estimator(n, cfg.model, T_s, **cfg.estimator_options.get(n, {}))
+            for n in cfg.estimators]
+        names = [e.name for e in self.estimators]
+        if cfg.feedback != "encoder" and cfg.feedback not in names:
+            raise ValueError(f"feedback {cfg.feedback!r} is neither 'encoder' nor a running "
+                             f"estimator ({', '.join(names) or 'none'})")
+        self.fb: Estimator | None = (None if cfg.feedback == "encoder"
+                                     else self.estimators[names.index(cfg.feedback)])
+        # Telemetry: slot 1 = the feedback estimator (or the first), slot 2 = the next one.
+        order = ([self.fb] if self.fb else []) + [e for e in self.estimators if e is not self.fb]
+        self.tel1: Estimator = order[0] if order else self.flux_observer
+        self.tel2: Estimator | None = order[1] if len(order) > 1 else None
+        self.foc = FieldOrientedController(cfg.model, T_s, cfg.foc)
+        self.n_flux = round(cfg.fluxing_time / T_s)
+        self.mode = MODE_OFF
+        self.w_m_ref = 0.0
+        self.psi_ref = 0.0
+        self.load_cmd = 0.0
+        self.state = OFF
+        self.fault = 0
+        self.k_state = 0
+        self.u_next = 0j        # voltage applied over [t_k, t_k+1] (command of k-1)
+        self.d_a = self.d_b = self.d_c = 0.5
+        self.enable = 0
+        self.brake_cmd = 0.0
+        self.i_alpha = self.i_beta = 0.0
+        self.u_dc = 0.0
+        self.w_m_meas = 0.0
+        self.T_meas = 0.0
+
+    # -- inputs from other frames ---------------------------------------------------------
+    def set_reference(self, mode: int, w_m_ref: float, psi_ref: float, load: float) -> None:
+        self.mode, self.w_m_ref, self.psi_ref, self.load_cmd = int(mode), w_m_ref, psi_ref, load
+
+    def set_param(self, param_id: int, value: float) -> bool:
+        """Apply a runtime parameter change; False if the ID is not a target parameter."""
+        name = TARGET_PARAMS.get(param_id)
+        if name is None or not math.isfinite(value):
+            return False
+        if name.startswith("est."):
+            self.model = replace(self.model, **{name[4:]: value})
+            self.flux_observer.set_model(self.model)
+            for e in self.estimators:
+                e.set_model(self.model)
+        elif name == "ctrl.speed_kp":
+            self.foc.pi_w.k_p = value
+        elif name == "ctrl.speed_ki":
+            self.foc.pi_w.k_i = value
+        return True
+
+    # -- the task --------------------------------------------------------------------------
+    def step(self, ia_count: int, ib_count: int, enc_count: int, torque_count: int,
+             vdc_count: int) -> None:
+        """One sample: measurements of t_k in, duties for [t_k+1, t_k+2] out."""
+        i_a = ia_count * self._i_k + self._i_0
+        i_b = ib_count * self._i_k + self._i_0
+        i_alpha = i_a
+        i_beta = (i_a + 2.0 * i_b) * _INV_SQRT3
+        self.i_alpha, self.i_beta = i_alpha, i_beta
+        u_dc = vdc_count * self._v_k + self._v_0
+        self.u_dc = u_dc
+        self.T_meas = torque_count * self._T_k + self._T_0
+        w_m_meas = self.speed.step(enc_count)
+        self.w_m_meas = w_m_meas
+        u = self.u_next
+        u_a, u_b = u.real, u.imag
+        theta_m = self.speed.theta_m
+        self.flux_observer.step(i_alpha, i_beta, u_a, u_b, w_m_meas, theta_m)
+        for e in self.estimators:
+            e.step(i_alpha, i_beta, u_a, u_b, w_m_meas, theta_m)
+        fb = self.fb
+        if fb is None:
+            w_fb, psi_a, psi_b = w_m_meas, self.flux_observer.psi_alpha, self.flux_observer.psi_beta
+        else:
+            w_fb, psi_a, psi_b = fb.w_m_hat, fb.psi_alpha, fb.psi_beta
+
+        state = self._next_state(psi_a, psi_b)
+        if state == FLUXING or state == RUN:
+            u_alpha, u_beta = self.foc.step(i_alpha, i_beta, psi_a, psi_b, w_fb, self.w_m_ref,
+                                            self.psi_ref, u_dc, state == RUN)
+            self.d_a, self.d_b, self.d_c = svpwm_duties(u_alpha, u_beta, u_dc)
+            self.enable = 1
+            self.u_next = duties_to_voltage(self.d_a, self.d_b, self.d_c, u_dc)
+        else:
+            self.d_a = self.d_b = self.d_c = 0.5
+            self.enable = 0
+            self.u_next = 0j
+        self.brake_cmd = self.load_cmd if self.load_cmd > 0.0 else 0.0
+
+    def _next_state(self, psi_a: float, psi_b: float) -> int:
+        state = self.state
+        if state in (SAFE, FAULT):
+            return state
+        if self.mode == MODE_OFF:
+            if state != OFF:
+                self._enter(OFF)
+            return OFF
+        if state == OFF:
+            self._enter(FLUXING)
+            return FLUXING
+        if state == FLUXING:
+            self.k_state += 1
+            psi = math.hypot(psi_a, psi_b)
+            if (self.mode == MODE_RUN and self.k_state >= self.n_flux
+                    and psi >= self.cfg.flux_ready * self.psi_ref):
+                self._enter(RUN)
+                return RUN
+            return FLUXING
+        if self.mode == MODE_FLUX:
+            self._enter(FLUXING)
+            return FLUXING
+        return RUN
+
+    def _enter(self, state: int) -> None:
+        if state in (OFF, SAFE, FAULT):
+            self.foc.reset()
+        self.state = state
+        self.k_state = 0
+
+    def safe_state(self, fault: int) -> None:
+        """Go to the safe state (PWM off) with a fault code; latched until reset."""
+        self.fault = fault
+        self._enter(SAFE)
+        self.d_a = self.d_b = self.d_c = 0.5
+        self.enable = 0
+        self.u_next = 0j
+
+    def reset_fault(self) -> None:
+        self.fault = 0
+        self._enter(OFF)
+
+    # -- telemetry values -------------------------------------------------------------------
+    def telemetry_slots(self) -> tuple[str, ...]:
+        """Names of the estimators in telemetry slots 1 and 2."""
+        return tuple(e.name for e in (self.tel1, self.tel2) if e is not None)
+
+    def telemetry(self) -> tuple[float, float, float, float, float, float, float, float, float]:
+        """(w_meas, w_est, |psi_est|, w_est2, |psi_est2|, i_d_ref, i_q_ref, i_d, i_q)."""
+        e1, e2, foc = self.tel1, self.tel2, self.foc
+        return (self.w_m_meas, e1.w_m_hat, math.hypot(e1.psi_alpha, e1.psi_beta),
+                e2.w_m_hat if e2 else 0.0, math.hypot(e2.psi_alpha, e2.psi_beta) if e2 else 0.0,
+                foc.i_d_ref, foc.i_q_ref, foc.i_d, foc.i_q)

@@ -1,0 +1,29 @@
+"""Estimator plug-ins, chosen by name.
+
+``ESTIMATORS`` maps a name to a factory ``(model, T_s, **options) -> Estimator``. Later
+estimators (the ECKF, the 5th-order EKF, the high-gain observer, the adaptive observer)
+register here; any of them can be the target's feedback source.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from firmware_model.estimators.base import Estimator, EstimatorFactory
+from firmware_model.estimators.current_model import CurrentModelObserver
+from firmware_model.machine_model import MotorModel
+
+ESTIMATORS: dict[str, EstimatorFactory] = {
+    "current_model": CurrentModelObserver,
+}
+
+
+def make_estimator(name: str, model: MotorModel, T_s: float, **options: Any) -> Estimator:
+    try:
+        factory = ESTIMATORS[name]
+    except KeyError:
+        raise KeyError(f"unknown estimator {name!r}; known: {', '.join(sorted(ESTIMATORS))}") from None
+    return factory(model, T_s, **options)
+
+
+__all__ = ["ESTIMATORS", "Estimator", "EstimatorFactory", "make_estimator"]

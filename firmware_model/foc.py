@@ -1,0 +1,124 @@
+"""Direct field-oriented control: four PI loops (speed, flux, i_d, i_q) with decoupling.
+
+The rotor-flux frame (d along the estimated scaled rotor flux psi_R) follows from the
+inverse-Gamma model (DESIGN.md sec. 3) rotated by the flux angle theta (omega_s = dtheta/dt):
+
+    L_sigma di/dt = -(R_s + R_R) i - j omega_s L_sigma i + (a22 - j omega) psi + u
+
+so the current PIs get the decoupling feed-forward
+    u_d,ff = -omega_s L_sigma i_q - a22 |psi|,   u_q,ff = omega_s L_sigma i_d + omega |psi|
+with omega_s = omega + R_R i_q / |psi| (slip relation). Tuning by internal-model control
+from the firmware's motor model: current loops k_p = alpha_c L_sigma, k_i = alpha_c (R_s+R_R);
+flux loop on psi = R_R/(s + a22) i_d: k_p = alpha_psi/R_R, k_i = alpha_psi a22/R_R (a
+first-order closed loop of bandwidth alpha_psi, no overshoot while unsaturated); speed loop
+on J s + F: k_p = 2 zeta w_n J, k_i = w_n^2 J
+(torque output, i_q = T_e/(1.5 p |psi|)). All loops have anti-windup (back-calculation);
+the voltage is limited to the linear range |u| <= u_dc/sqrt(3) with d-axis priority, and
+the current to i_max with d-axis priority. The output angle is advanced by 1.5 omega_s T_s
+for the one-period computation delay plus the zero-order hold of the PWM.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from firmware_model.machine_model import MotorModel
+from firmware_model.pi import PIController
+
+_INV_SQRT3 = 0.5773502691896258
+
+
+@dataclass(frozen=True)
+class FocConfig:
+    """Controller tuning and limits (bandwidths in rad/s)."""
+
+    alpha_c: float = 0.0          # current-loop bandwidth; 0 -> 0.2 * f_s (rad/s)
+    alpha_psi: float = 30.0       # flux-loop bandwidth
+    w_n_speed: float = 30.0       # speed-loop natural frequency
+    zeta_speed: float = 1.0
+    i_max: float = 6.0            # stator current limit, peak A
+    T_max: float = 6.0            # torque limit, N m
+    delay_compensation: bool = True
+
+
+class FieldOrientedController:
+    """The four PI loops. ``step`` returns the stator-voltage reference (alpha, beta)."""
+
+    def __init__(self, model: MotorModel, T_s: float, cfg: FocConfig) -> None:
+        self.T_s = T_s
+        self.cfg = cfg
+        self.set_model(model)
+        self.reset()
+
+    def set_model(self, model: MotorModel) -> None:
+        cfg, T_s = self.cfg, self.T_s
+        self.model = model
+        a_c = cfg.alpha_c if cfg.alpha_c > 0 else 0.2 / T_s
+        self.pi_d = PIController(a_c * model.L_sigma, a_c * (model.R_s + model.R_R), T_s, -1e9, 1e9)
+        self.pi_q = PIController(a_c * model.L_sigma, a_c * (model.R_s + model.R_R), T_s, -1e9, 1e9)
+        self.pi_psi = PIController(cfg.alpha_psi / model.R_R, cfg.alpha_psi * model.a22 / model.R_R,
+                                   T_s, -cfg.i_max, cfg.i_max)
+        self.pi_w = PIController(2.0 * cfg.zeta_speed * cfg.w_n_speed * model.J,
+                                 cfg.w_n_speed ** 2 * model.J, T_s, -cfg.T_max, cfg.T_max)
+        self.k_slip = model.R_R
+        self.L_sigma = model.L_sigma
+        self.a22 = model.a22
+        self.k_T = 1.5 * model.p
+        self.p = model.p
+
+    def reset(self) -> None:
+        for pi in (self.pi_d, self.pi_q, self.pi_psi, self.pi_w):
+            pi.reset()
+        self.i_d = self.i_q = self.i_d_ref = self.i_q_ref = 0.0
+        self.T_e_ref = 0.0
+        self.theta = 0.0
+        self.omega_s = 0.0
+
+    def step(self, i_alpha: float, i_beta: float, psi_alpha: float, psi_beta: float,
+             w_m: float, w_m_ref: float, psi_ref: float, u_dc: float,
+             speed_loop: bool) -> tuple[float, float]:
+        cfg = self.cfg
+        psi = math.hypot(psi_alpha, psi_beta)
+        if psi > 1e-3:
+            c, s = psi_alpha / psi, psi_beta / psi
+        else:
+            c, s = 1.0, 0.0
+        self.theta = math.atan2(s, c)
+        i_d = c * i_alpha + s * i_beta
+        i_q = -s * i_alpha + c * i_beta
+        self.i_d, self.i_q = i_d, i_q
+        # Flux loop -> i_d reference.
+        i_d_ref = self.pi_psi.step(psi_ref - psi)
+        if i_d_ref < 0.0:
+            i_d_ref = 0.0
+        # Speed loop -> torque -> i_q reference, limited by what the current limit leaves.
+        psi_for_torque = psi if psi > 0.1 * psi_ref else max(0.1 * psi_ref, 1e-3)
+        i_q_lim = math.sqrt(max(cfg.i_max * cfg.i_max - i_d_ref * i_d_ref, 0.0))
+        T_lim = self.k_T * psi_for_torque * i_q_lim
+        if speed_loop:
+            self.pi_w.u_max = T_lim if T_lim < cfg.T_max else cfg.T_max
+            self.pi_w.u_min = -self.pi_w.u_max
+            T_e_ref = self.pi_w.step(w_m_ref - w_m)
+        else:
+            self.pi_w.reset()
+            T_e_ref = 0.0
+        self.T_e_ref = T_e_ref
+        i_q_ref = T_e_ref / (self.k_T * psi_for_torque)
+        self.i_d_ref, self.i_q_ref = i_d_ref, i_q_ref
+        # Current loops with decoupling feed-forward and the voltage limit (d-axis priority).
+        w = self.p * w_m
+        omega_s = w + self.k_slip * i_q / psi_for_torque
+        self.omega_s = omega_s
+        u_max = u_dc * _INV_SQRT3
+        pi_d, pi_q = self.pi_d, self.pi_q
+        pi_d.u_max, pi_d.u_min = u_max, -u_max
+        u_d = pi_d.step(i_d_ref - i_d, -omega_s * self.L_sigma * i_q - self.a22 * psi)
+        u_q_max = math.sqrt(max(u_max * u_max - u_d * u_d, 0.0))
+        pi_q.u_max, pi_q.u_min = u_q_max, -u_q_max
+        u_q = pi_q.step(i_q_ref - i_q, omega_s * self.L_sigma * i_d + w * psi)
+        if cfg.delay_compensation:
+            dth = 1.5 * omega_s * self.T_s
+            cd, sd = math.cos(dth), math.sin(dth)
+            c, s = c * cd - s * sd, s * cd + c * sd
+        return c * u_d - s * u_q, s * u_d + c * u_q

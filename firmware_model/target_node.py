@@ -1,0 +1,118 @@
+"""The target node: the board's fixed-step task wrapped with bus I/O and a task timer.
+
+The task is triggered by the bench's ``BENCH_Meas`` frame of sample k (as the board's
+PWM-synchronous interrupt), runs :class:`~firmware_model.app.TargetApplication` and answers
+with ``TGT_Pwm`` (and ``TGT_Telemetry`` every ``telemetry_every`` samples). It measures its
+own turnaround time (frame received to duties sent, ``time.perf_counter_ns``) and counts an
+overrun when it exceeds the sample period. Frames are stamped in the bench's time: the
+measurement frame's timestamp plus half a period (the duties must be there before t_k+1).
+"""
+
+from __future__ import annotations
+
+import time
+from array import array
+
+import can
+
+from dbc.codec import FrameDecodeError, RigCodec
+from firmware_model.app import TargetApplication
+
+NODE_ID = 2   # Param_Node value of the target
+
+
+class TargetNode:
+    def __init__(self, bus: can.BusABC, codec: RigCodec, app: TargetApplication, *,
+                 telemetry_every: int = 1, status_every: int | None = None,
+                 report_timing: bool = True) -> None:
+        self.bus = bus
+        self.app = app
+        self.T_s = app.T_s
+        self.telemetry_every = max(1, int(telemetry_every))
+        self.status_every = status_every or max(1, round(0.01 / app.T_s))
+        self.report_timing = report_timing
+        self._meas = codec["BENCH_Meas"]
+        self._ref = codec["HIL_Ref"]
+        self._param = codec["HIL_Param"]
+        pwm, tel, sts = codec["TGT_Pwm"], codec["TGT_Telemetry"], codec["TGT_Status"]
+        self._enc_pwm, self._enc_tel, self._enc_sts = pwm.encode, tel.encode, sts.encode
+        self._id_meas, self._id_ref, self._id_param = (self._meas.frame_id, self._ref.frame_id,
+                                                       self._param.frame_id)
+        self._pwm_msg = can.Message(arbitration_id=pwm.frame_id, is_extended_id=False,
+                                    is_fd=pwm.is_fd, bitrate_switch=pwm.is_fd, dlc=pwm.length)
+        self._tel_msg = can.Message(arbitration_id=tel.frame_id, is_extended_id=False,
+                                    is_fd=tel.is_fd, bitrate_switch=tel.is_fd, dlc=tel.length)
+        self._sts_msg = can.Message(arbitration_id=sts.frame_id, is_extended_id=False,
+                                    is_fd=sts.is_fd, bitrate_switch=sts.is_fd, dlc=sts.length)
+        self.k = -1                 # unwrapped sample index of the last measurement
+        self.overruns = 0
+        self.turnaround_us = 0.0
+        self.turnarounds = array("d")   # per-sample turnaround (us), for metrics
+        self.bad_frames = 0
+        self.seq_errors = 0
+        self.samples = 0
+
+    def poll(self) -> int:
+        """Handle every frame waiting on the bus; return how many were handled."""
+        n = 0
+        recv = self.bus.recv
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                return n
+            n += 1
+            self.handle(msg)
+
+    def handle(self, msg: can.Message) -> None:
+        aid = msg.arbitration_id
+        try:
+            if aid == self._id_meas:
+                self._on_meas(msg)
+            elif aid == self._id_ref:
+                _, mode, w_ref, psi_ref, load = self._ref.decode(msg.data)
+                self.app.set_reference(mode, w_ref, psi_ref, load)
+            elif aid == self._id_param:
+                _, node, pid, value = self._param.decode(msg.data)
+                if node == NODE_ID:
+                    self.app.set_param(pid, value)
+        except FrameDecodeError:
+            self.bad_frames += 1
+
+    def _on_meas(self, msg: can.Message) -> None:
+        t0 = time.perf_counter_ns()
+        seq, ia, ib, enc, torque, vdc, _bench_state = self._meas.decode(msg.data)
+        k = self.k + 1 if self.k >= 0 else seq
+        if (k & 0xFFFF) != seq:
+            self.seq_errors += 1
+            k = (self.k & ~0xFFFF) | seq
+            if k <= self.k:
+                k += 0x10000
+        self.k = k
+        app = self.app
+        app.step(ia, ib, enc, torque, vdc)
+        ts = msg.timestamp + 0.5 * self.T_s
+        m = self._pwm_msg
+        m.timestamp = ts
+        m.data = bytearray(self._enc_pwm(seq, app.d_a, app.d_b, app.d_c, app.enable, app.brake_cmd))
+        self.bus.send(m)
+        t1 = time.perf_counter_ns()
+        ta = (t1 - t0) * 1e-3
+        self.turnaround_us = ta
+        self.turnarounds.append(ta)
+        if ta * 1e-6 > self.T_s:
+            self.overruns += 1
+        self.samples += 1
+        if k % self.telemetry_every == 0:
+            w_meas, w1, psi1, w2, psi2, idr, iqr, i_d, i_q = app.telemetry()
+            t = self._tel_msg
+            t.timestamp = ts
+            t.data = bytearray(self._enc_tel(
+                seq, app.state, app.fault, ta if self.report_timing else 0.0,
+                self.overruns if self.report_timing else 0,
+                w_meas, w1, psi1, w2, psi2, idr, iqr, i_d, i_q))
+            self.bus.send(t)
+        if k % self.status_every == 0:
+            s = self._sts_msg
+            s.timestamp = ts
+            s.data = bytearray(self._enc_sts(seq, k & 0xFFFFFFFF, app.state, app.fault))
+            self.bus.send(s)

@@ -1,0 +1,147 @@
+"""``hil``: run experiments, list presets, decode traces.
+
+    hil run EXPERIMENT [--out DIR] [--trace-format blf|asc|log] [--seed N] [--duration S]
+    hil list
+    hil decode TRACE [--dbc FILE] [--limit N] [--id NAME]
+
+Errors in the user's input print one message and exit with status 2 (1 for a failed run),
+without a traceback; Ctrl-C exits 130 after the trace and run.json are written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from dbc import DBC_PATH
+from dbc.codec import DbcError
+from hil.errors import HilError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse's own: usage + message, exit 2
+        self.print_usage(sys.stderr)
+        sys.stderr.write(f"hil: error: {message}\n")
+        sys.exit(2)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="hil", description="HIL rig emulator for speed-sensorless induction-motor drives over CAN")
+    sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    r = sub.add_parser("run", help="run an experiment in one process (lockstep virtual time)")
+    r.add_argument("experiment", help="experiment TOML file or preset name (see 'hil list')")
+    r.add_argument("--out", type=Path, default=None, help="run directory (default runs/<name>)")
+    r.add_argument("--trace-format", choices=["blf", "asc", "log"], default="blf")
+    r.add_argument("--signals-format", choices=["npz", "csv", "mat", "parquet"], default="npz")
+    r.add_argument("--seed", type=_nonneg_int, default=None, help="override the experiment's seed")
+    r.add_argument("--duration", type=_pos_float, default=None, help="override the duration (s)")
+    r.add_argument("--bus", choices=["hil_virtual", "virtual"], default="hil_virtual",
+                   help="python-can in-process interface (default hil_virtual: the virtual bus "
+                        "with a cheaper copy; virtual: python-can's stock one)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sub.add_parser("list", help="list the shipped experiment presets")
+    d = sub.add_parser("decode", help="print the decoded frames of a trace file")
+    d.add_argument("trace", type=Path, help="BLF, ASC, candump .log, or any python-can log file")
+    d.add_argument("--dbc", type=Path, default=DBC_PATH)
+    d.add_argument("--limit", type=_nonneg_int, default=0, help="stop after N frames (0: all)")
+    d.add_argument("--id", dest="names", action="append", default=[],
+                   help="only this message (name or hex ID); repeatable")
+    return p
+
+
+def _nonneg_int(s: str) -> int:
+    try:
+        v = int(s, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {s!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {s!r}")
+    return v
+
+
+def _pos_float(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {s!r}") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {s!r}")
+    return v
+
+
+def cmd_run(a: argparse.Namespace) -> int:
+    from hil import load_experiment
+    from hil.rig import run_experiment
+    exp = load_experiment(a.experiment)
+    out = a.out or Path("runs") / exp.name
+    res = run_experiment(exp, out, trace_format=a.trace_format, seed=a.seed,
+                         signals_format=a.signals_format, duration=a.duration, interface=a.bus,
+                         progress=not a.no_progress and sys.stderr.isatty())
+    m = res.metrics
+    st = m["speed_tracking"].get("steady", {})
+    bus = m["bus"]
+    tt = m["target_timing"]
+    print(f"{exp.name}: {m['samples']} samples, {m['sim_time_s']:.3f} s simulated in "
+          f"{m['wall_time_s']:.2f} s (real-time factor {m['real_time_factor']:.2f})")
+    if st.get("n"):
+        print(f"  speed tracking error (steady): rms {st['rms']:.3f} rad/s, max {st['max_abs']:.3f} rad/s")
+    print(f"  target turnaround p50 {tt.get('turnaround_us_p50', 0):.1f} us, p99 "
+          f"{tt.get('turnaround_us_p99', 0):.1f} us of {tt.get('budget_us', 0):.0f} us; "
+          f"overruns {tt.get('overruns', 0)}")
+    print(f"  bus load {100 * bus['load_worst_case']:.0f} % (hot path {100 * bus['hot_path_load_worst_case']:.0f} %) "
+          f"at {bus['nominal_bitrate'] / 1e6:g}/{bus['data_bitrate'] / 1e6:g} Mbit/s, worst-case stuffing")
+    sys.stdout.flush()
+    for w in bus["warnings"]:
+        print(f"  warning: {w}", file=sys.stderr)
+    sys.stderr.flush()
+    print(f"  wrote {res.trace}, {res.signals_path}, {out / 'metrics.json'}, {out / 'run.json'}")
+    return 0
+
+
+def cmd_list(a: argparse.Namespace) -> int:
+    import tomllib
+
+    from experiments import presets
+    for name, path in presets().items():
+        with open(path, "rb") as f:
+            d = tomllib.load(f)
+        desc = " ".join(str(d.get("description", "")).split())
+        print(f"{name:28s} {d.get('board', '?'):7s} {d.get('motor', '?'):11s} {d.get('duration', '?')} s")
+        if desc:
+            print(f"    {desc}")
+    return 0
+
+
+def cmd_decode(a: argparse.Namespace) -> int:
+    from hil.traces import iter_decoded
+    n = 0
+    for t, aid, name, values in iter_decoded(a.trace, a.dbc, a.names):
+        vals = " ".join(f"{k}={_fmt(v)}" for k, v in values.items()) if values is not None else "(unknown ID)"
+        print(f"{t:12.6f} {aid:03X} {name or '?'} {vals}")
+        n += 1
+        if a.limit and n >= a.limit:
+            break
+    return 0
+
+
+def _fmt(v: object) -> str:
+    return f"{v:.6g}" if isinstance(v, float) else str(v)
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _parser().parse_args(argv)
+    try:
+        return {"run": cmd_run, "list": cmd_list, "decode": cmd_decode}[a.cmd](a)
+    except (HilError, DbcError) as exc:
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hil: interrupted; the trace and run.json hold every frame sent so far", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

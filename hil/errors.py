@@ -1,0 +1,11 @@
+"""User-facing errors: the CLI prints their message and exits non-zero, without a traceback."""
+
+from __future__ import annotations
+
+
+class HilError(Exception):
+    """An error caused by the user's input (experiment file, CLI argument, bus, trace)."""
+
+
+class ExperimentError(HilError):
+    """An experiment file or dict is invalid; the message names the file, the key and what was expected."""

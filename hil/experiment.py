@@ -1,0 +1,369 @@
+"""Experiments: a TOML format and a Python API, validated with clear errors.
+
+An experiment names the board, the motor set, the estimators and the feedback source,
+the noise and seed, the duration, and a time-tagged schedule of references, load steps
+and parameter changes. Every key is checked: unknown keys, wrong types and out-of-range
+values raise :class:`~hil.errors.ExperimentError` naming the file, the key and what was
+expected. See ``docs/experiments.md`` for the format.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hil.errors import ExperimentError
+
+BOARDS = ("DS1103", "DS1104")
+MODES = ("OFF", "FLUX", "RUN")
+LOADS = ("brake", "active")
+
+# Parameter names that a schedule entry can change at run time, with the node that owns
+# them; the IDs are the DBC's Param_Id value table (checked against it when the rig starts).
+PARAMS = {
+    "motor.R_s": "BENCH", "motor.R_R": "BENCH", "motor.L_M": "BENCH", "motor.L_sigma": "BENCH",
+    "motor.J": "BENCH", "motor.F": "BENCH", "inverter.u_dc": "BENCH",
+    "est.R_s": "TARGET", "est.R_R": "TARGET", "est.L_M": "TARGET", "est.L_sigma": "TARGET",
+    "ctrl.speed_kp": "TARGET", "ctrl.speed_ki": "TARGET",
+}
+
+
+# -- a small schema validator --------------------------------------------------------------
+_TOML_TYPES = {"str": "string", "bool": "boolean", "dict": "table", "list": "array", "int": "integer",
+               "float": "float", "datetime": "datetime", "date": "date", "time": "time"}
+
+
+def _kind(v: Any) -> str:
+    """The TOML name of a value's type."""
+    return _TOML_TYPES.get(type(v).__name__, type(v).__name__)
+
+
+class _Num:
+    def __init__(self, lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False,
+                 integer: bool = False) -> None:
+        self.lo, self.hi, self.lo_open, self.integer = lo, hi, lo_open, integer
+
+    def _fmt(self, x: float) -> str:
+        return str(int(x)) if self.integer else f"{x:g}"
+
+    def describe(self) -> str:
+        kind = "an integer" if self.integer else "a number"
+        lo = "" if self.lo == -math.inf else (f"> {self._fmt(self.lo)}" if self.lo_open else f">= {self._fmt(self.lo)}")
+        hi = "" if self.hi == math.inf else f"<= {self._fmt(self.hi)}"
+        rng = " and ".join(x for x in (lo, hi) if x)
+        return kind + (f" {rng}" if rng else "")
+
+    def check(self, v: Any) -> Any:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or (self.integer and not isinstance(v, int)):
+            raise ValueError(f"expected {self.describe()}, got {_kind(v)} {v!r}")
+        if not math.isfinite(v) or v < self.lo or v > self.hi or (self.lo_open and v <= self.lo):
+            raise ValueError(f"expected {self.describe()}, got {v!r}")
+        return int(v) if self.integer else float(v)
+
+
+class _Str:
+    def __init__(self, choices: tuple[str, ...] | None = None) -> None:
+        self.choices = choices
+
+    def check(self, v: Any) -> str:
+        if not isinstance(v, str):
+            raise ValueError(f"expected a string, got {_kind(v)} {v!r}")
+        if self.choices is not None and v not in self.choices:
+            raise ValueError(f"expected one of {', '.join(self.choices)}, got {v!r}")
+        return v
+
+
+class _Bool:
+    def check(self, v: Any) -> bool:
+        if not isinstance(v, bool):
+            raise ValueError(f"expected true or false, got {_kind(v)} {v!r}")
+        return v
+
+
+class _StrList:
+    def check(self, v: Any) -> list[str]:
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            raise ValueError(f"expected a list of strings, got {v!r}")
+        if len(set(v)) != len(v):
+            raise ValueError(f"expected distinct names, got {v!r}")
+        return list(v)
+
+
+class _Table:
+    """A free-form table (passed through, e.g. estimator options)."""
+
+    def check(self, v: Any) -> dict:
+        if not isinstance(v, dict):
+            raise ValueError(f"expected a table, got {_kind(v)} {v!r}")
+        return copy.deepcopy(v)
+
+
+BOARD_DEFAULT = object()   # schema default filled in from the board after validation
+POS = _Num(0.0, lo_open=True)
+NONNEG = _Num(0.0)
+
+SCHEMA: dict[str, Any] = {
+    "name": (_Str(), None),
+    "description": (_Str(), ""),
+    "board": (_Str(BOARDS), None),
+    "motor": (_Str(), None),
+    "duration": (_Num(0.0, 3600.0, lo_open=True), None),
+    "seed": (_Num(0, 2**63 - 1, integer=True), 0),
+    "target": {
+        "estimators": (_StrList(), []),
+        "feedback": (_Str(), "encoder"),
+        "fluxing_time": (_Num(0.0, 60.0), 0.5),
+        "flux_ready": (_Num(0.0, 1.0), 0.9),
+        "speed_window": (_Num(0.0, 1.0, lo_open=True), 2e-3),
+        "speed_tau": (_Num(0.0, 1.0), 2e-3),
+        "report_timing": (_Bool(), True),
+        "telemetry_every": (_Num(1, 1_000_000, integer=True), 1),
+        "controller": {
+            "alpha_c": (NONNEG, 0.0),
+            "alpha_psi": (POS, 30.0),
+            "w_n_speed": (POS, 30.0),
+            "zeta_speed": (POS, 1.0),
+            "i_max": (POS, 6.0),
+            "T_max": (POS, 6.0),
+            "delay_compensation": (_Bool(), True),
+        },
+        "model": {   # the firmware's motor model as factors of the bench motor's parameters
+            "R_s": (POS, 1.0), "R_R": (POS, 1.0), "L_M": (POS, 1.0),
+            "L_sigma": (POS, 1.0), "J": (POS, 1.0), "F": (POS, 1.0),
+        },
+        "estimator_options": (_Table(), {}),
+    },
+    "bench": {
+        "u_dc": (_Num(1.0, 2000.0), BOARD_DEFAULT),
+        "n_sub": (_Num(1, 64, integer=True), 1),
+        "load": (_Str(LOADS), "brake"),
+        "truth_every": (_Num(1, 1_000_000, integer=True), 1),
+        "pwm_timeout": (_Num(1, 1_000_000, integer=True), 10),
+        "brake": {
+            "T_max": (POS, 7.5), "tau_coil": (POS, 0.06), "tau_torque": (POS, 0.14),
+            "T_drag": (NONNEG, 0.04),
+        },
+    },
+    "sensors": {
+        "current_gain": (POS, 1.0), "current_offset": (_Num(-10.0, 10.0), 0.0),
+        "current_noise": (NONNEG, 0.0),
+        "torque_gain": (POS, 1.0), "torque_offset": (_Num(-10.0, 10.0), 0.0),
+        "torque_noise": (NONNEG, 0.0), "torque_ripple": (NONNEG, 0.0),
+        "vdc_gain": (POS, 0.01), "vdc_noise": (NONNEG, 0.0),
+        "encoder_lines": (_Num(1, 1 << 20, integer=True), 2048),
+    },
+    "metrics": {
+        "settle": (NONNEG, 0.3),
+    },
+}
+
+SCHEDULE_KEYS: dict[str, Any] = {
+    "t": _Num(0.0),
+    "mode": _Str(MODES),
+    "speed": _Num(-1000.0, 1000.0),
+    "flux": _Num(0.0, 3.0),
+    "load": _Num(-30.0, 30.0),
+    "ramp": _Num(0.0, 3600.0),
+    "param": _Table(),
+    "note": _Str(),
+}
+
+BOARD_DEFAULT_U_DC = {"DS1103": 560.0, "DS1104": 325.0}
+
+
+def _validate(data: Any, schema: dict[str, Any], where: str, src: str) -> dict[str, Any]:
+    if not isinstance(data, dict):
+        raise ExperimentError(f"{src}: [{where}] must be a table, got {_kind(data)}")
+    out: dict[str, Any] = {}
+    unknown = [k for k in data if k not in schema]
+    if unknown:
+        keys = ", ".join(sorted(schema))
+        raise ExperimentError(f"{src}: {_key(where, unknown[0])}: unknown key (expected one of: {keys})")
+    for key, spec in schema.items():
+        if spec is None:        # listed for the error message, validated elsewhere
+            continue
+        if isinstance(spec, dict):
+            out[key] = _validate(data.get(key, {}), spec, f"{where}.{key}" if where else key, src)
+            continue
+        checker, default = spec
+        if key not in data:
+            if default is None:
+                raise ExperimentError(f"{src}: {_key(where, key)}: required key is missing")
+            out[key] = default if default is BOARD_DEFAULT else copy.deepcopy(default)
+            continue
+        try:
+            out[key] = checker.check(data[key])
+        except ValueError as exc:
+            raise ExperimentError(f"{src}: {_key(where, key)}: {exc}") from None
+    return out
+
+
+def _key(where: str, key: str) -> str:
+    return f"[{where}] {key}" if where else key
+
+
+@dataclass
+class ScheduleEntry:
+    """One time-tagged change: references (mode, speed, flux, load), a speed ramp, parameters."""
+
+    t: float
+    mode: str | None = None
+    speed: float | None = None
+    flux: float | None = None
+    load: float | None = None
+    ramp: float = 0.0
+    param: dict[str, float] = field(default_factory=dict)
+    note: str = ""
+
+
+@dataclass
+class Experiment:
+    """A validated experiment. Build it with :meth:`load` (TOML) or :meth:`from_dict`."""
+
+    config: dict[str, Any]
+    schedule: list[ScheduleEntry]
+    source: str = "<dict>"
+
+    # convenient views
+    @property
+    def name(self) -> str:
+        return self.config["name"]
+
+    @property
+    def board(self) -> str:
+        return self.config["board"]
+
+    @property
+    def motor(self) -> str:
+        return self.config["motor"]
+
+    @property
+    def duration(self) -> float:
+        return self.config["duration"]
+
+    @property
+    def seed(self) -> int:
+        return self.config["seed"]
+
+    @classmethod
+    def load(cls, path: str | Path) -> Experiment:
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ExperimentError(f"{path}: no such experiment file") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ExperimentError(f"{path}: cannot read: {exc}") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ExperimentError(f"{path}: not valid TOML: {exc}") from None
+        return cls.from_dict(data, source=str(path))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> Experiment:
+        if not isinstance(data, dict):
+            raise ExperimentError(f"{source}: an experiment must be a table, got {type(data).__name__}")
+        data = dict(data)
+        sched_raw = data.pop("schedule", [])
+        cfg = _validate(data, {**SCHEMA, "schedule": None}, "", source)
+        cfg.pop("schedule", None)
+        if cfg["bench"]["u_dc"] is BOARD_DEFAULT:
+            cfg["bench"]["u_dc"] = BOARD_DEFAULT_U_DC[cfg["board"]]
+        schedule = _validate_schedule(sched_raw, cfg, source)
+        exp = cls(cfg, schedule, source)
+        exp._check_names()
+        return exp
+
+    def _check_names(self) -> None:
+        from firmware_model.estimators import ESTIMATORS
+        from host.motor_params import MOTOR_SETS
+
+        src, cfg = self.source, self.config
+        if cfg["motor"] not in MOTOR_SETS:
+            raise ExperimentError(f"{src}: motor: unknown motor set {cfg['motor']!r} "
+                                  f"(expected one of: {', '.join(MOTOR_SETS)})")
+        t = cfg["target"]
+        for name in t["estimators"]:
+            if name not in ESTIMATORS:
+                raise ExperimentError(f"{src}: [target] estimators: unknown estimator {name!r} "
+                                      f"(known: {', '.join(sorted(ESTIMATORS))})")
+        if t["feedback"] != "encoder" and t["feedback"] not in t["estimators"]:
+            running = ", ".join(t["estimators"]) or "none"
+            raise ExperimentError(f"{src}: [target] feedback: {t['feedback']!r} must be 'encoder' "
+                                  f"or one of the running estimators (running: {running})")
+        for name, opts in t["estimator_options"].items():
+            if name not in t["estimators"] or not isinstance(opts, dict):
+                running = ", ".join(t["estimators"]) or "none"
+                raise ExperimentError(f"{src}: [target.estimator_options] {name}: expected a table "
+                                      f"of options for one of the running estimators (running: {running})")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved configuration (defaults filled in), as recorded in run.json."""
+        d = copy.deepcopy(self.config)
+        d["schedule"] = [{k: v for k, v in e.__dict__.items()
+                          if v not in (None, {}, "") and not (k == "ramp" and v == 0.0)}
+                         for e in self.schedule]
+        return d
+
+    def with_changes(self, **changes: Any) -> Experiment:
+        """A copy with top-level keys replaced (e.g. ``seed=3``, ``duration=1.0``), revalidated."""
+        d = self.to_dict()
+        d.update(changes)
+        return Experiment.from_dict(d, self.source)
+
+
+def _validate_schedule(raw: Any, cfg: dict[str, Any], src: str) -> list[ScheduleEntry]:
+    if not isinstance(raw, list):
+        raise ExperimentError(f"{src}: schedule: expected an array of tables ([[schedule]]), "
+                              f"got {type(raw).__name__}")
+    out = []
+    for n, entry in enumerate(raw, 1):
+        where = f"schedule #{n}"
+        if not isinstance(entry, dict):
+            raise ExperimentError(f"{src}: [{where}]: expected a table, got {type(entry).__name__}")
+        unknown = [k for k in entry if k not in SCHEDULE_KEYS]
+        if unknown:
+            raise ExperimentError(f"{src}: [{where}] {unknown[0]}: unknown key (expected one of: "
+                                  f"{', '.join(SCHEDULE_KEYS)})")
+        if "t" not in entry:
+            raise ExperimentError(f"{src}: [{where}] t: required key is missing (time in s)")
+        vals: dict[str, Any] = {}
+        for k, v in entry.items():
+            try:
+                vals[k] = SCHEDULE_KEYS[k].check(v)
+            except ValueError as exc:
+                raise ExperimentError(f"{src}: [{where}] {k}: {exc}") from None
+        if vals["t"] > cfg["duration"]:
+            raise ExperimentError(f"{src}: [{where}] t: {vals['t']} s is after the end of the "
+                                  f"experiment (duration {cfg['duration']} s)")
+        if vals.get("ramp", 0.0) > 0.0 and "speed" not in vals:
+            raise ExperimentError(f"{src}: [{where}] ramp: a ramp needs a target speed in the same entry")
+        params = {}
+        flat: dict[str, Any] = {}
+        for pk, pv in vals.get("param", {}).items():
+            if isinstance(pv, dict):     # TOML dotted keys: param.motor.R_s = 1.0
+                flat.update({f"{pk}.{sk}": sv for sk, sv in pv.items()})
+            else:
+                flat[pk] = pv
+        for pk, pv in flat.items():
+            if pk not in PARAMS:
+                raise ExperimentError(f"{src}: [{where}] param.{pk}: unknown parameter "
+                                      f"(expected one of: {', '.join(PARAMS)})")
+            try:
+                params[pk] = _Num().check(pv)
+            except ValueError as exc:
+                raise ExperimentError(f"{src}: [{where}] param.{pk}: {exc}") from None
+            if not (pk.startswith("ctrl.") or params[pk] > 0):
+                raise ExperimentError(f"{src}: [{where}] param.{pk}: expected a number > 0, got {pv!r}")
+        vals["param"] = params
+        out.append(ScheduleEntry(**vals))
+    for n in range(1, len(out)):
+        if out[n].t < out[n - 1].t:
+            raise ExperimentError(f"{src}: [schedule #{n + 1}] t: entries must be in time order "
+                                  f"({out[n].t} s comes after {out[n - 1].t} s)")
+    return out

@@ -1,0 +1,122 @@
+"""The experiment manager node: sends the schedule's references and parameter changes.
+
+References (``HIL_Ref``) go out at sample 0, whenever the schedule changes them, every
+``ref_period`` (100 ms) as a keep-alive, and every ``ramp_period`` (1 ms) while a speed
+ramp runs. Parameter changes go out as ``HIL_Param`` frames at their sample. The
+manager's heartbeat is ``HIL_Status``. Frames of sample k are stamped t_k and sent before
+the bench samples, so the target uses them from sample k on.
+"""
+
+from __future__ import annotations
+
+import math
+
+import can
+
+from dbc.codec import DbcError, RigCodec
+from hil.experiment import MODES, PARAMS, Experiment
+
+NODE_IDS = {"BENCH": 1, "TARGET": 2}
+IDLE, RUNNING, DONE, ABORTED = 0, 1, 2, 3
+
+
+def param_ids(codec: RigCodec) -> dict[str, int]:
+    """Param_Id of each schedulable parameter, from the DBC's value table."""
+    sig = codec["HIL_Param"].message.get_signal_by_name("Param_Id")
+    table = {str(v): int(k) for k, v in (sig.choices or {}).items()}
+    missing = [p for p in PARAMS if p not in table]
+    if missing:
+        raise DbcError(f"{codec.path}: HIL_Param Param_Id lacks value(s) for {', '.join(missing)}")
+    return {p: table[p] for p in PARAMS}
+
+
+class ExperimentManager:
+    def __init__(self, bus: can.BusABC, codec: RigCodec, exp: Experiment, T_s: float, *,
+                 ref_period: float = 0.1, ramp_period: float = 1e-3, t0: float = 0.0) -> None:
+        self.bus = bus
+        self.T_s = T_s
+        self.t0 = t0
+        self.n_samples = round(exp.duration / T_s)
+        self._ref_enc = codec["HIL_Ref"].encode
+        self._par_enc = codec["HIL_Param"].encode
+        self._sts_enc = codec["HIL_Status"].encode
+        ids = param_ids(codec)
+
+        def msg(name: str) -> can.Message:
+            c = codec[name]
+            return can.Message(arbitration_id=c.frame_id, is_extended_id=False, is_fd=c.is_fd,
+                               bitrate_switch=c.is_fd, dlc=c.length)
+        self._ref_msg, self._par_msg, self._sts_msg = msg("HIL_Ref"), msg("HIL_Param"), msg("HIL_Status")
+        self.ref_every = max(1, round(ref_period / T_s))
+        self.ramp_every = max(1, round(ramp_period / T_s))
+        self.status_every = max(1, round(0.01 / T_s))
+        # Events by sample index.
+        self.events: dict[int, list] = {}
+        for e in exp.schedule:
+            k = min(round(e.t / T_s), self.n_samples - 1)
+            self.events.setdefault(k, []).append(e)
+        self._param_ids = ids
+        self.mode = 0
+        self.speed = 0.0
+        self.flux = 0.0
+        self.load = 0.0
+        self._ramp: tuple[int, int, float, float] | None = None   # (k0, k1, w0, w1)
+        self.state = IDLE
+        self.frames_sent = 0
+        self.next_event_k = min(self.events) if self.events else math.inf
+
+    def tick(self, k: int) -> None:
+        """Send what the schedule asks for at sample k."""
+        if self.state == IDLE:
+            self.state = RUNNING
+        changed = k == 0
+        t = self.t0 + k * self.T_s
+        seq = k & 0xFFFF
+        for e in self.events.get(k, ()):
+            if e.mode is not None:
+                self.mode = MODES.index(e.mode)
+            if e.flux is not None:
+                self.flux = e.flux
+            if e.load is not None:
+                self.load = e.load
+            if e.speed is not None:
+                if e.ramp > 0:
+                    n = max(1, round(e.ramp / self.T_s))
+                    self._ramp = (k, k + n, self.speed, e.speed)
+                else:
+                    self._ramp = None
+                    self.speed = e.speed
+            changed = True
+            for name, value in e.param.items():
+                m = self._par_msg
+                m.timestamp = t
+                m.data = bytearray(self._par_enc(seq, NODE_IDS[PARAMS[name]], self._param_ids[name], value))
+                self._send(m)
+        if self._ramp is not None:
+            k0, k1, w0, w1 = self._ramp
+            if k >= k1:
+                self.speed, self._ramp, changed = w1, None, True
+            elif (k - k0) % self.ramp_every == 0:
+                self.speed = w0 + (w1 - w0) * (k - k0) / (k1 - k0)
+                changed = True
+        if changed or k % self.ref_every == 0:
+            m = self._ref_msg
+            m.timestamp = t
+            m.data = bytearray(self._ref_enc(seq, self.mode, self.speed, self.flux, self.load))
+            self._send(m)
+        if k % self.status_every == 0:
+            self.send_status(k)
+
+    def send_status(self, k: int) -> None:
+        m = self._sts_msg
+        m.timestamp = self.t0 + k * self.T_s
+        m.data = bytearray(self._sts_enc(k & 0xFFFF, k & 0xFFFFFFFF, self.state, 0))
+        self._send(m)
+
+    def _send(self, m: can.Message) -> None:
+        self.bus.send(m)
+        self.frames_sent += 1
+
+    def finish(self, k: int, aborted: bool = False) -> None:
+        self.state = ABORTED if aborted else DONE
+        self.send_status(k)

@@ -1,0 +1,128 @@
+"""Headline metrics of a run (``metrics.json``)."""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+
+from dbc.busload import bus_load, frame_time
+
+RUN_STATE = 2
+
+
+def _stats(e: np.ndarray) -> dict[str, float]:
+    e = e[np.isfinite(e)]
+    if e.size == 0:
+        return {"n": 0}
+    return {"n": int(e.size), "mean": float(e.mean()), "std": float(e.std()),
+            "rms": float(np.sqrt(np.mean(e * e))), "max_abs": float(np.max(np.abs(e)))}
+
+
+def change_times(sig: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Times at which any reference (mode, speed, flux, load) changes."""
+    t = sig["t"]
+    idx = [0]
+    for c in ("Ref_Mode", "Ref_Speed", "Ref_Flux", "Ref_Load"):
+        if c in sig:
+            x = np.nan_to_num(sig[c], nan=-1e9)
+            idx.extend(np.flatnonzero(np.diff(x) != 0) + 1)
+    return np.unique(t[np.array(idx, dtype=np.int64)])
+
+
+def steady_mask(sig: Mapping[str, np.ndarray], settle: float) -> np.ndarray:
+    """Samples in the RUN state and at least ``settle`` s after the last reference change."""
+    t = sig["t"]
+    mask = np.ones(t.shape, dtype=bool)
+    if "Tel_State" in sig:
+        st = sig["Tel_State"]
+        mask &= st == RUN_STATE
+    ch = change_times(sig)
+    last = ch[np.clip(np.searchsorted(ch, t, side="right") - 1, 0, None)]
+    mask &= (t - last) >= settle
+    return mask
+
+
+def speed_tracking(sig: Mapping[str, np.ndarray], settle: float) -> dict:
+    """Reference minus true speed: over all steady samples, and per reference segment."""
+    if "Ref_Speed" not in sig or "Tru_Speed" not in sig:
+        return {}
+    t = sig["t"]
+    err = sig["Ref_Speed"] - sig["Tru_Speed"]
+    mask = steady_mask(sig, settle)
+    out = {"settle_s": settle, "steady": _stats(err[mask])}
+    segs = []
+    ch = [*change_times(sig), t[-1] + (t[1] - t[0] if len(t) > 1 else 0.0)]
+    for a, b in itertools.pairwise(ch):
+        m = mask & (t >= a) & (t < b)
+        if m.any():
+            s = _stats(err[m])
+            segs.append({"t_start": float(a), "t_end": float(b),
+                         "speed_ref": float(sig["Ref_Speed"][m][0]),
+                         "error_mean": s["mean"], "error_max_abs": s["max_abs"]})
+    out["segments"] = segs
+    return out
+
+
+def estimation(sig: Mapping[str, np.ndarray], settle: float, slots: Iterable[str]) -> dict:
+    """Estimation errors (true minus estimated, the papers' sign) of the telemetry slots.
+
+    ``slots`` names the estimators in telemetry slots 1 and 2 (Tel_SpeedEst/FluxEst,
+    Tel_SpeedEst2/FluxEst2); the errors are over the steady samples (see steady_mask).
+    """
+    mask = steady_mask(sig, settle)
+    out: dict = {}
+    if "Tel_SpeedMeas" in sig and "Tru_Speed" in sig:
+        out["encoder_speed_error"] = _stats((sig["Tru_Speed"] - sig["Tel_SpeedMeas"])[mask])
+    cols = (("Tel_SpeedEst", "Tel_FluxEst"), ("Tel_SpeedEst2", "Tel_FluxEst2"))
+    for name, (w, psi) in zip(slots, cols, strict=False):
+        if w in sig and "Tru_Speed" in sig:
+            out[name] = {"speed_error": _stats((sig["Tru_Speed"] - sig[w])[mask]),
+                         "flux_error": _stats((sig["Tru_FluxMag"] - sig[psi])[mask])}
+    return out
+
+
+HOT_PATH = ("BENCH_Meas", "TGT_Pwm")
+
+
+def bus_metrics(frame_ids: Mapping[int, int], sizes: Mapping[int, tuple[int, bool]],
+                names: Mapping[int, str], duration: float, nominal: float, data: float) -> dict:
+    """Bus load at the DBC's bit rates (worst-case stuffing and none), total and hot path."""
+    def load(ids: Iterable[int], nom: float, dat: float, stuffing: bool = True) -> float:
+        frames: dict[tuple[int, bool], int] = {}
+        for i in ids:
+            frames[sizes[i]] = frames.get(sizes[i], 0) + frame_ids[i]
+        return bus_load(frames, duration, nom, dat, stuffing)
+
+    ids = [i for i in frame_ids if i in sizes]
+    hot = [i for i in ids if names.get(i) in HOT_PATH]
+    total = load(ids, nominal, data)
+    out = {
+        "nominal_bitrate": nominal, "data_bitrate": data,
+        "load_worst_case": total,
+        "load_no_stuffing": load(ids, nominal, data, False),
+        "hot_path_load_worst_case": load(hot, nominal, data),
+        "load_worst_case_at_2M_8M": load(ids, 2e6, 8e6),
+        "hot_path_load_worst_case_at_2M_8M": load(hot, 2e6, 8e6),
+        "frames": {names.get(i, hex(i)): int(frame_ids[i]) for i in sorted(frame_ids)},
+        "frame_time_us": {names.get(i, hex(i)): 1e6 * frame_time(sizes[i][0], sizes[i][1], nominal, data)
+                          for i in sorted(ids)},
+    }
+    warnings = []
+    if total > 1.0:
+        warnings.append(f"bus load {100 * total:.0f} % (worst-case stuffing) at "
+                        f"{nominal / 1e6:g}/{data / 1e6:g} Mbit/s exceeds 100 %: a physical CAN FD bus "
+                        f"could not carry this traffic")
+    out["warnings"] = warnings
+    return out
+
+
+def timing(turnarounds_us: np.ndarray, T_s: float, overruns: int) -> dict:
+    a = np.asarray(turnarounds_us, dtype=float)
+    if a.size == 0:
+        return {"samples": 0}
+    p50, p99 = np.percentile(a, [50, 99])
+    return {"samples": int(a.size), "turnaround_us_p50": float(p50), "turnaround_us_p99": float(p99),
+            "turnaround_us_max": float(a.max()), "turnaround_us_mean": float(a.mean()),
+            "budget_us": T_s * 1e6, "overruns": int(overruns)}

@@ -1,0 +1,217 @@
+"""The rig in one process: bench, target and experiment manager in lockstep virtual time.
+
+Every frame goes through a python-can bus (``virtual`` interface, one bus object per node
+on a channel private to the run) and the DBC codec, and the recorder logs every frame.
+The bench is the time master; one sample k is:
+
+    manager.tick(k)    references / parameter changes of sample k      (HIL_Ref, HIL_Param)
+    bench.sample(k)    sensors at t_k                                  (BENCH_Meas, BENCH_Truth)
+    target.poll()      the task of sample k: duties for [t_k+1, t_k+2] (TGT_Pwm, TGT_Telemetry)
+    bench.advance(k)   plant over [t_k, t_k+1] with the duties of k-1
+    bench.poll()       duties of k stored for the next period
+    recorder.poll()    every frame to the trace
+
+The same experiment and seed give the same trace: the only non-deterministic content is
+the measured task time (``Tel_Turnaround``, ``Tel_Overruns``), zero when
+``[target] report_timing = false``.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from dbc import DBC_PATH
+from dbc.codec import RigCodec
+from firmware_model.app import TargetApplication
+from firmware_model.boards import get_board
+from firmware_model.target_node import TargetNode
+from hil import build, metrics
+from hil.errors import HilError
+from hil.experiment import Experiment
+from hil.manager import ExperimentManager
+from hil.progress import Progress
+from hil.recorder import TRACE_FORMATS, TraceRecorder
+from hil.signals import build_signals, write_signals
+from host.bench import Bench
+from host.bench_node import BenchNode
+
+IN_PROCESS_INTERFACES = ("hil_virtual", "virtual")
+
+
+@dataclass
+class RunResult:
+    out_dir: Path
+    trace: Path
+    signals_path: Path | None
+    metrics: dict[str, Any]
+    run: dict[str, Any]
+    signals: dict[str, np.ndarray] = field(repr=False, default_factory=dict)
+
+
+def free_channel() -> str:
+    """A virtual channel name not in use in this process: hil0, hil1, ... Stable from run to
+    run (so traces are reproducible) and ending in a digit, so that python-can's writers log
+    it as CAN channel 1, 2, ... (BLF, ASC) and candump logs name it as an interface."""
+    from can.interfaces.virtual import channels
+    n = 0
+    while f"hil{n}" in channels:
+        n += 1
+    return f"hil{n}"
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for pkg in ("sensorless-hil-rig", "python-can", "cantools", "numpy", "scipy"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = "blf",
+                   seed: int | None = None, signals_format: str = "npz",
+                   progress: bool = False, dbc_path: str | Path = DBC_PATH,
+                   duration: float | None = None, interface: str = "hil_virtual") -> RunResult:
+    """Run an experiment in one process and write the run directory.
+
+    ``interface`` is the python-can interface of the in-process bus: ``hil_virtual``
+    (default, :mod:`hil.inproc`) or python-can's stock ``virtual``; both give the same trace.
+    """
+    if interface not in IN_PROCESS_INTERFACES:
+        raise HilError(f"in-process interface must be one of {', '.join(IN_PROCESS_INTERFACES)}, "
+                       f"not {interface!r}")
+    if trace_format not in TRACE_FORMATS:
+        raise HilError(f"unknown trace format {trace_format!r} (expected one of {', '.join(TRACE_FORMATS)})")
+    changes: dict[str, Any] = {}
+    if seed is not None:
+        changes["seed"] = seed
+    if duration is not None:   # a shorter run drops the schedule entries after its end
+        changes["duration"] = duration
+        changes["schedule"] = [e for e in exp.to_dict()["schedule"] if e["t"] <= duration]
+    if changes:
+        exp = exp.with_changes(**changes)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise HilError(f"cannot create the output directory {out}: {exc}") from None
+    codec = RigCodec(dbc_path)
+    board = get_board(exp.board)
+    T_s = board.T_s
+    n = round(exp.duration / T_s)
+    if n < 1:
+        raise HilError(f"{exp.source}: duration {exp.duration} s is shorter than one sample ({T_s} s)")
+    tcfg = exp.config["target"]
+    bcfg = exp.config["bench"]
+    try:
+        bench = Bench(build.bench_config(exp, board))
+        app = TargetApplication(build.target_config(exp, board))
+    except (TypeError, ValueError) as exc:
+        raise HilError(f"{exp.source}: {exc}") from None
+
+    channel = free_channel()
+    def bus(own: bool = False) -> can.BusABC:
+        return can.Bus(interface=interface, channel=channel, preserve_timestamps=True,
+                       receive_own_messages=own)
+    hil_bus, bench_bus, target_bus = bus(own=True), bus(), bus()
+    trace = out / f"trace{TRACE_FORMATS[trace_format]}"
+    recorder = TraceRecorder(hil_bus, codec, trace, trace_format, channel)
+    manager = ExperimentManager(hil_bus, codec, exp, T_s)
+    bench_node = BenchNode(bench_bus, codec, bench, truth_every=bcfg["truth_every"],
+                           pwm_timeout=bcfg["pwm_timeout"])
+    target = TargetNode(target_bus, codec, app, telemetry_every=tcfg["telemetry_every"],
+                        report_timing=tcfg["report_timing"])
+
+    ended = "completed"
+    k = 0
+    bar = Progress(n, enabled=progress, label=exp.name)
+    wall0 = time.perf_counter()
+    started = time.time()
+    try:
+        tick, sample, tpoll = manager.tick, bench_node.sample, target.poll
+        advance, bpoll, rpoll = bench_node.advance, bench_node.poll, recorder.poll
+        every = max(1, n // 200)
+        for k in range(n):
+            tick(k)
+            sample(k)
+            tpoll()
+            advance(k)
+            bpoll()
+            rpoll()
+            if k % every == 0:
+                bar.update(k)
+        k = n
+    except KeyboardInterrupt:
+        ended = "interrupted"
+    finally:
+        manager.finish(k, aborted=ended != "completed")
+        recorder.close()
+        for b in (hil_bus, bench_bus, target_bus):
+            b.shutdown()
+        bar.close()
+    wall = time.perf_counter() - wall0
+    n_done = k
+
+    sig = build_signals(recorder.tables(), T_s, n_done, build.calibration_dict(exp))
+    sig_path = write_signals(out / "signals", sig, signals_format) if n_done else None
+    settle = exp.config["metrics"]["settle"]
+    sim_time = n_done * T_s
+    sizes = {c.frame_id: (c.length, c.is_fd) for c in codec.by_name.values()}
+    names = {c.frame_id: c.name for c in codec.by_name.values()}
+    m: dict[str, Any] = {
+        "experiment": exp.name,
+        "ended": ended,
+        "samples": n_done,
+        "sim_time_s": sim_time,
+        "wall_time_s": wall,
+        "real_time_factor": sim_time / wall if wall > 0 else None,
+        "speed_tracking": metrics.speed_tracking(sig, settle) if n_done else {},
+        "estimation": metrics.estimation(sig, settle, app.telemetry_slots()) if n_done else {},
+        "bus": metrics.bus_metrics(recorder.frame_ids, sizes, names, sim_time,
+                                   codec.nominal_bitrate, codec.data_bitrate),
+        "target_timing": metrics.timing(np.frombuffer(target.turnarounds, dtype=float), T_s,
+                                        target.overruns),
+        "nodes": {
+            "bench": {"pwm_missing": bench_node.pwm_missing_total,
+                      "pwm_out_of_sequence": bench_node.pwm_late_or_stale,
+                      "bad_frames": bench_node.bad_frames, "state": bench_node.state},
+            "target": {"seq_errors": target.seq_errors, "bad_frames": target.bad_frames,
+                       "state": app.state, "samples": target.samples},
+            "recorder": {"frames": recorder.frames, "unknown": recorder.unknown,
+                         "undecodable": recorder.undecodable},
+        },
+    }
+    run = {
+        "experiment": exp.to_dict(),
+        "source": exp.source,
+        "seed": exp.seed,
+        "board": {"name": board.name, "f_s": board.f_s, "source": board.source},
+        "motor": build.get_motor(exp.motor).__dict__,
+        "dbc": str(Path(dbc_path).resolve()),
+        "trace": trace.name,
+        "trace_format": trace_format,
+        "signals": sig_path.name if sig_path else None,
+        "started": started,
+        "ended": ended,
+        "samples_done": n_done,
+        "samples_planned": n,
+        "versions": versions(),
+        "command": sys.argv,
+        "bus": {"interface": interface, "channel": channel},
+    }
+    (out / "metrics.json").write_text(json.dumps(m, indent=2, default=float) + "\n")
+    (out / "run.json").write_text(json.dumps(run, indent=2, default=str) + "\n")
+    if ended == "interrupted":
+        raise KeyboardInterrupt
+    return RunResult(out, trace, sig_path, m, run, sig)

@@ -1,0 +1,1 @@
+"""The bench: plant physics (motor, inverter, brake, encoder, sensors)."""

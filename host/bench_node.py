@@ -1,0 +1,129 @@
+"""The bench node: the plant wrapped with bus I/O; the time master of the lockstep.
+
+Sample k: ``sample(k)`` reads the sensors at t_k = k T_s and sends ``BENCH_Meas`` (and
+``BENCH_Truth``, and the heartbeat every 10 ms); ``advance(k)`` integrates the plant over
+[t_k, t_k+1] with the duties of sample k-1 (the one-period computation delay of the
+board: the duties computed from the samples of k are applied from t_k+1). A ``TGT_Pwm``
+frame that has not arrived in time leaves the last duties in force; after
+``pwm_timeout`` consecutive missing samples the bench switches the inverter gates off
+(the motor coasts) and reports the SAFE state.
+"""
+
+from __future__ import annotations
+
+import can
+
+from dbc.codec import FrameDecodeError, RigCodec
+from host.bench import Bench
+
+NODE_ID = 1   # Param_Node value of the bench
+INIT, READY, RUNNING, SAFE, FAULT = 0, 1, 2, 3, 4
+FAULT_PWM_TIMEOUT = 1
+
+
+class BenchNode:
+    def __init__(self, bus: can.BusABC, codec: RigCodec, bench: Bench, *, truth_every: int = 1,
+                 status_every: int | None = None, pwm_timeout: int = 10, t0: float = 0.0) -> None:
+        self.bus = bus
+        self.bench = bench
+        self.T_s = bench.cfg.T_s
+        self.t0 = t0
+        self.truth_every = max(1, int(truth_every))
+        self.status_every = status_every or max(1, round(0.01 / self.T_s))
+        self.pwm_timeout = pwm_timeout
+        meas, tru, sts = codec["BENCH_Meas"], codec["BENCH_Truth"], codec["BENCH_Status"]
+        self._enc_meas, self._enc_tru, self._enc_sts = meas.encode, tru.encode, sts.encode
+        self._pwm, self._ref, self._param = codec["TGT_Pwm"], codec["HIL_Ref"], codec["HIL_Param"]
+        self._id_pwm, self._id_ref, self._id_param = (self._pwm.frame_id, self._ref.frame_id,
+                                                      self._param.frame_id)
+
+        def msg(c) -> can.Message:
+            return can.Message(arbitration_id=c.frame_id, is_extended_id=False, is_fd=c.is_fd,
+                               bitrate_switch=c.is_fd, dlc=c.length)
+        self._meas_msg, self._tru_msg, self._sts_msg = msg(meas), msg(tru), msg(sts)
+        self.state = INIT
+        self.fault = 0
+        self.k = -1
+        # Duties: the last received frame (seq, d_a, d_b, d_c, enable, brake) and the active ones.
+        self._next: tuple = (-1, 0.5, 0.5, 0.5, 0, 0.0)
+        self._active: tuple = self._next
+        self.pwm_seen = False
+        self.pwm_missing = 0        # consecutive
+        self.pwm_missing_total = 0
+        self.pwm_late_or_stale = 0
+        self.bad_frames = 0
+
+    def sample(self, k: int) -> None:
+        """Sensors at t_k -> BENCH_Meas (+ BENCH_Truth, heartbeat)."""
+        self.k = k
+        if self.state == INIT:
+            self.state = RUNNING
+        seq = k & 0xFFFF
+        t = self.t0 + k * self.T_s
+        b = self.bench
+        ia, ib, enc, torque, vdc = b.sample()
+        m = self._meas_msg
+        m.timestamp = t
+        m.data = bytearray(self._enc_meas(seq, ia, ib, enc, torque, vdc, self.state))
+        send = self.bus.send
+        send(m)
+        if k % self.truth_every == 0:
+            tr = self._tru_msg
+            tr.timestamp = t
+            tr.data = bytearray(self._enc_tru(seq, *b.truth()))
+            send(tr)
+        if k % self.status_every == 0:
+            s = self._sts_msg
+            s.timestamp = t
+            s.data = bytearray(self._enc_sts(seq, k & 0xFFFFFFFF, self.state, self.fault))
+            send(s)
+
+    def advance(self, k: int) -> None:
+        """Integrate the plant over [t_k, t_k+1] with the duties computed at k-1."""
+        want = (k - 1) & 0xFFFF
+        if self._next[0] == want:
+            self._active = self._next
+            self.pwm_missing = 0
+        elif self.pwm_seen and k > 0:
+            self.pwm_missing += 1
+            self.pwm_missing_total += 1
+            if self.pwm_missing >= self.pwm_timeout and self.state != SAFE:
+                self.go_safe(FAULT_PWM_TIMEOUT)
+        _, d_a, d_b, d_c, enable, brake = self._active
+        if self.state == SAFE:
+            enable = 0
+        self.bench.advance(d_a, d_b, d_c, enable, brake)
+
+    def go_safe(self, fault: int) -> None:
+        """Inverter gates off, motor coasts; latched."""
+        self.state = SAFE
+        self.fault = fault
+
+    def poll(self) -> int:
+        n = 0
+        recv = self.bus.recv
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                return n
+            n += 1
+            self.handle(msg)
+
+    def handle(self, msg: can.Message) -> None:
+        aid = msg.arbitration_id
+        try:
+            if aid == self._id_pwm:
+                f = self._pwm.decode(msg.data)
+                if self.pwm_seen and f[0] != ((self._next[0] + 1) & 0xFFFF):
+                    self.pwm_late_or_stale += 1
+                self._next = f
+                self.pwm_seen = True
+            elif aid == self._id_ref:
+                _, _mode, _w, _psi, load = self._ref.decode(msg.data)
+                self.bench.set_active_load(load)
+            elif aid == self._id_param:
+                _, node, pid, value = self._param.decode(msg.data)
+                if node == NODE_ID:
+                    self.bench.set_param(pid, value)
+        except FrameDecodeError:
+            self.bad_frames += 1

@@ -1,0 +1,368 @@
+"""Induction motor: inverse-Gamma model in the stationary frame.
+
+Space vectors (amplitude-invariant Clarke), DESIGN.md sec. 3::
+
+    di_s/dt   = -a11 i_s + f1 (a22 - j w) psi_R + f1 u_s            (1)
+    dpsi_R/dt =  a21 i_s - (a22 - j w) psi_R                         (2)
+    T_e       = 1.5 p Im(conj(psi_R) i_s)                            (3)
+    J dw_m/dt = T_e - F w_m - T_L - T_c sgn(w_m),  dtheta_m/dt = w_m (4)
+
+with w = p w_m. ``T_L`` is an active (signed) load torque, ``T_c >= 0`` the
+magnitude of a passive Coulomb torque (powder brake + drag) with stiction:
+static and kinetic levels are equal, handled Karnopp-style (a shaft at rest
+stays exactly at rest while |T_e - T_L| <= T_c).
+
+Integration: classical RK4 over ``n_sub`` substeps of T_s/n_sub with u_s held
+(zero-order hold). With an imposed speed (``w_m_fixed``) the electrical
+system (1)-(2) is linear time-invariant, so it is discretised exactly (ZOH
+matrix exponential, computed once) instead.
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+
+from host.motor_params import MotorParams
+
+
+def _expm(m: list[list[complex]]) -> list[list[complex]]:
+    """Matrix exponential of a small complex matrix (scaling, Taylor, squaring).
+
+    Set-up only (not the hot path). Scaled to inf-norm <= 0.5, where the
+    truncated Taylor series converges to machine precision.
+    """
+    n = len(m)
+    norm = max(sum(abs(x) for x in row) for row in m)
+    s = 0
+    while norm > 0.5:
+        norm *= 0.5
+        s += 1
+    scale = 0.5**s
+    a = [[x * scale for x in row] for row in m]
+    result = [[complex(r == c) for c in range(n)] for r in range(n)]
+    term = [row[:] for row in result]
+    for k in range(1, 40):
+        term = [[sum(term[r][q] * a[q][c] for q in range(n)) / k for c in range(n)]
+                for r in range(n)]
+        biggest = 0.0
+        for r in range(n):
+            for c in range(n):
+                result[r][c] += term[r][c]
+                biggest = max(biggest, abs(term[r][c]))
+        if biggest < 1e-18:
+            break
+    for _ in range(s):
+        result = [[sum(result[r][q] * result[q][c] for q in range(n)) for c in range(n)]
+                  for r in range(n)]
+    return result
+
+
+class InductionMotor:
+    """Induction motor plant stepped at the sample time T_s.
+
+    State: ``i_s``, ``psi_R`` (complex, A and Wb), ``w_m`` (mech rad/s),
+    ``theta_m`` (rad, unwrapped). ``w_m_fixed`` (settable) imposes the speed
+    like a speed-controlled dynamometer; ``None`` gives free mechanics (4).
+    """
+
+    def __init__(
+        self,
+        params: MotorParams,
+        T_s: float,
+        n_sub: int = 1,
+        w_m_fixed: float | None = None,
+    ) -> None:
+        if not T_s > 0.0:
+            raise ValueError(f"T_s must be positive, got {T_s}")
+        if not isinstance(n_sub, int) or n_sub < 1:
+            raise ValueError(f"n_sub must be an int >= 1, got {n_sub!r}")
+        self.T_s = T_s
+        self.n_sub = n_sub
+        self._h = T_s / n_sub
+        self.i_s = 0j
+        self.psi_R = 0j
+        self.w_m = 0.0
+        self.theta_m = 0.0
+        self._w_m_fixed = w_m_fixed
+        self.set_params(params)
+        self.reset()
+
+    # -- configuration --------------------------------------------------------
+    def set_params(self, params: MotorParams) -> None:
+        """Set (possibly changed) parameters; keeps the state."""
+        self.params = params
+        self._a11 = params.a11
+        self._a21 = params.a21
+        self._a22 = params.a22
+        self._f1 = params.f1
+        self._p = float(params.p)
+        self._cT = 1.5 * params.p                 # T_e = cT Im(conj(psi) i)   (3)
+        self._cTJ = 1.5 * params.p / params.J     # T_e / J
+        self._kF = params.F / params.J
+        self._invJ = 1.0 / params.J
+        self._update_fixed()
+
+    @property
+    def w_m_fixed(self) -> float | None:
+        """Imposed mechanical speed (rad/s), or None for free mechanics."""
+        return self._w_m_fixed
+
+    @w_m_fixed.setter
+    def w_m_fixed(self, value: float | None) -> None:
+        self._w_m_fixed = value
+        self._update_fixed()
+        if value is not None:
+            self.w_m = float(value)
+
+    def _update_fixed(self) -> None:
+        """Exact ZOH discretisation of (1)-(2) at the imposed speed."""
+        w = self._w_m_fixed
+        if w is None:
+            return
+        h = self.T_s
+        b = complex(self._a22, -self._p * w)
+        f1 = self._f1
+        e = _expm([[-self._a11 * h, f1 * b * h, f1 * h],
+                   [self._a21 * h, -b * h, 0j],
+                   [0j, 0j, 0j]])
+        self._P11, self._P12, self._G1 = e[0]
+        self._P21, self._P22, self._G2 = e[1][0], e[1][1], e[1][2]
+        self._dtheta_fixed = w * h
+        self._open_fixed = cmath.exp(-b * h)   # flux decay with i_s = 0
+
+    def reset(
+        self,
+        i_s: complex = 0j,
+        psi_R: complex = 0j,
+        w_m: float = 0.0,
+        theta_m: float = 0.0,
+    ) -> None:
+        """Set the state (default: de-energised, at rest; w_m_fixed wins)."""
+        self.i_s = complex(i_s)
+        self.psi_R = complex(psi_R)
+        self.w_m = float(w_m) if self._w_m_fixed is None else float(self._w_m_fixed)
+        self.theta_m = float(theta_m)
+
+    # -- outputs --------------------------------------------------------------
+    @property
+    def T_e(self) -> float:
+        """Electromagnetic torque (3): 1.5 p (psi_a i_b - psi_b i_a), N m."""
+        ps = self.psi_R
+        i = self.i_s
+        return self._cT * (ps.real * i.imag - ps.imag * i.real)
+
+    @property
+    def w(self) -> float:
+        """Electrical speed p w_m (rad/s)."""
+        return self._p * self.w_m
+
+    def coulomb_torque(self, T_L: float, T_c: float) -> float:
+        """Signed Coulomb torque the shaft transmits now (what a brake's torque
+        sensor reads): +-T_c when slipping, the holding torque T_e - T_L
+        (clamped to +-T_c) at rest."""
+        w = self.w_m
+        if w > 0.0:
+            return T_c
+        if w < 0.0:
+            return -T_c
+        net = self.T_e - T_L
+        return min(max(net, -T_c), T_c)
+
+    def derivatives(
+        self,
+        i_s: complex,
+        psi_R: complex,
+        w_m: float,
+        u_s: complex,
+        T_L: float,
+        T_c: float = 0.0,
+    ) -> tuple[complex, complex, float, float]:
+        """Right-hand side (1), (2), (4): (di_s, dpsi_R, dw_m, dtheta_m).
+
+        The Coulomb term uses sgn(w_m) with sgn(0) = 0 (no stiction logic).
+        """
+        b = complex(self._a22, -self._p * w_m)
+        di = -self._a11 * i_s + self._f1 * (b * psi_R + u_s)
+        dpsi = self._a21 * i_s - b * psi_R
+        T_e = self._cT * (psi_R.real * i_s.imag - psi_R.imag * i_s.real)
+        sgn = (w_m > 0.0) - (w_m < 0.0)
+        dw = (T_e - self.params.F * w_m - T_L - sgn * T_c) * self._invJ
+        return di, dpsi, dw, w_m
+
+    # -- integration ----------------------------------------------------------
+    def step(self, u_s: complex, T_L: float = 0.0, T_c: float = 0.0) -> None:
+        """Advance one T_s with u_s held (ZOH, the averaged inverter output)."""
+        if self._w_m_fixed is not None:
+            i0 = self.i_s
+            ps0 = self.psi_R
+            self.i_s = self._P11 * i0 + self._P12 * ps0 + self._G1 * u_s
+            self.psi_R = self._P21 * i0 + self._P22 * ps0 + self._G2 * u_s
+            self.theta_m += self._dtheta_fixed
+            return
+        h = self._h
+        if self.n_sub == 1:
+            self._substep(u_s, T_L, T_c, h)
+        else:
+            for _ in range(self.n_sub):
+                self._substep(u_s, T_L, T_c, h)
+
+    def _substep(self, u: complex, T_L: float, T_c: float, h: float) -> None:
+        """One RK4 substep with Karnopp stick-slip handling of T_c."""
+        if T_c <= 0.0:
+            self._rk4(h, u, T_L, 1.0)
+            return
+        w0 = self.w_m
+        if w0 == 0.0:
+            self._from_rest(u, T_L, T_c, h)
+            return
+        s = 1.0 if w0 > 0.0 else -1.0
+        i0 = self.i_s
+        ps0 = self.psi_R
+        th0 = self.theta_m
+        self._rk4(h, u, T_L + s * T_c, 1.0)
+        w1 = self.w_m
+        if w1 * s > 0.0:
+            return
+        # The speed reaches 0 within the substep: redo up to the (linearly
+        # interpolated) stop time, stop exactly, then apply the stick test.
+        t_stop = h * w0 / (w0 - w1)
+        self.i_s = i0
+        self.psi_R = ps0
+        self.w_m = w0
+        self.theta_m = th0
+        self._rk4(t_stop, u, T_L + s * T_c, 1.0)
+        self.w_m = 0.0
+        rest = h - t_stop
+        if rest > 0.0:
+            self._from_rest(u, T_L, T_c, rest)
+
+    def _from_rest(self, u: complex, T_L: float, T_c: float, h: float) -> None:
+        """Substep starting at w_m = 0: stick, or break away towards T_e - T_L."""
+        ps = self.psi_R
+        i = self.i_s
+        net = self._cT * (ps.real * i.imag - ps.imag * i.real) - T_L
+        if net > T_c:
+            s = 1.0
+        elif net < -T_c:
+            s = -1.0
+        else:
+            self._rk4(h, u, 0.0, 0.0)   # stuck: mechanics frozen, w = 0
+            return
+        th0 = self.theta_m
+        self._rk4(h, u, T_L + s * T_c, 1.0)
+        if self.w_m * s <= 0.0:         # the drive fell back below T_c: stuck
+            self.w_m = 0.0
+            self.theta_m = th0
+
+    def _rk4(self, h: float, u: complex, load: float, mech: float) -> None:
+        """Classical RK4 of (1), (2), (4) with a constant load torque ``load``
+        (T_L plus the signed Coulomb term); ``mech`` = 0 freezes w_m, theta_m."""
+        a11 = self._a11
+        a21 = self._a21
+        a22 = self._a22
+        f1 = self._f1
+        p = self._p
+        cTJ = self._cTJ * mech
+        kF = self._kF * mech
+        cL = load * self._invJ * mech
+        fu = f1 * u
+        hh = 0.5 * h
+        i0 = self.i_s
+        ps0 = self.psi_R
+        w0 = self.w_m
+        # k1
+        b = complex(a22, -p * w0)
+        bp = b * ps0
+        di1 = fu - a11 * i0 + f1 * bp
+        dp1 = a21 * i0 - bp
+        dw1 = cTJ * (ps0.real * i0.imag - ps0.imag * i0.real) - kF * w0 - cL
+        # k2
+        i = i0 + hh * di1
+        ps = ps0 + hh * dp1
+        w2 = w0 + hh * dw1
+        bp = complex(a22, -p * w2) * ps
+        di2 = fu - a11 * i + f1 * bp
+        dp2 = a21 * i - bp
+        dw2 = cTJ * (ps.real * i.imag - ps.imag * i.real) - kF * w2 - cL
+        # k3
+        i = i0 + hh * di2
+        ps = ps0 + hh * dp2
+        w3 = w0 + hh * dw2
+        bp = complex(a22, -p * w3) * ps
+        di3 = fu - a11 * i + f1 * bp
+        dp3 = a21 * i - bp
+        dw3 = cTJ * (ps.real * i.imag - ps.imag * i.real) - kF * w3 - cL
+        # k4
+        i = i0 + h * di3
+        ps = ps0 + h * dp3
+        w4 = w0 + h * dw3
+        bp = complex(a22, -p * w4) * ps
+        di4 = fu - a11 * i + f1 * bp
+        dp4 = a21 * i - bp
+        dw4 = cTJ * (ps.real * i.imag - ps.imag * i.real) - kF * w4 - cL
+        h6 = h / 6.0
+        self.i_s = i0 + h6 * (di1 + 2.0 * (di2 + di3) + di4)
+        self.psi_R = ps0 + h6 * (dp1 + 2.0 * (dp2 + dp3) + dp4)
+        self.w_m = w0 + h6 * (dw1 + 2.0 * (dw2 + dw3) + dw4)
+        self.theta_m += h6 * (w0 + 2.0 * (w2 + w3) + w4) * mech
+
+    # -- inverter gates off ---------------------------------------------------
+    def step_open(self, T_L: float = 0.0, T_c: float = 0.0) -> None:
+        """Advance one T_s with the inverter gates off (stator open, i_s = 0).
+
+        Then T_e = 0, the mechanics (4) coast with constant forcing and are
+        solved in closed form (with the stick-slip logic), and (2) gives
+        exactly psi_R(t) = psi_R(0) exp(-a22 t + j p (theta_m(t) - theta_m(0))).
+        """
+        self.i_s = 0j
+        if self._w_m_fixed is not None:
+            self.psi_R *= self._open_fixed
+            self.theta_m += self._dtheta_fixed
+            return
+        th0 = self.theta_m
+        h = self.T_s
+        w0 = self.w_m
+        if T_c <= 0.0:
+            self._coast(h, T_L)
+        elif w0 == 0.0:
+            self._coast_from_rest(h, T_L, T_c)
+        else:
+            s = 1.0 if w0 > 0.0 else -1.0
+            c = T_L + s * T_c              # constant decelerating torque (sign s)
+            F = self.params.F
+            t_stop = math.inf
+            if F > 0.0:
+                ratio = (c / F) / (w0 + c / F)   # exp(-F t_stop / J)
+                if 0.0 < ratio <= 1.0:
+                    t_stop = -math.log(ratio) * self.params.J / F
+            elif c * s > 0.0:
+                t_stop = w0 * self.params.J / c
+            if t_stop < h:
+                self._coast(t_stop, c)
+                self.w_m = 0.0
+                self._coast_from_rest(h - t_stop, T_L, T_c)
+            else:
+                self._coast(h, c)
+        self.psi_R *= cmath.exp(complex(-self._a22 * h, self._p * (self.theta_m - th0)))
+
+    def _coast_from_rest(self, h: float, T_L: float, T_c: float) -> None:
+        if T_L > T_c:
+            self._coast(h, T_L - T_c)
+        elif T_L < -T_c:
+            self._coast(h, T_L + T_c)
+
+    def _coast(self, t: float, c: float) -> None:
+        """Exact solution of J dw/dt = -F w - c over t (c constant)."""
+        J = self.params.J
+        F = self.params.F
+        w0 = self.w_m
+        if F > 0.0:
+            k = F / J
+            w_inf = -c / F
+            one_minus_e = -math.expm1(-k * t)
+            self.theta_m += w_inf * t + (w0 - w_inf) * one_minus_e / k
+            self.w_m = w0 + (w_inf - w0) * one_minus_e
+        else:
+            self.theta_m += w0 * t - 0.5 * c * t * t / J
+            self.w_m = w0 - c * t / J
