@@ -116,14 +116,22 @@ class TargetApplication:
         if name is None or not math.isfinite(value):
             return False
         if name.startswith("est."):
+            # The estimators' and flux observer's model (detuning at run time); the
+            # controller keeps the tuning compiled from the model at start-up.
+            if not value > 0.0:
+                return False
             self.model = replace(self.model, **{name[4:]: value})
             self.flux_observer.set_model(self.model)
             for e in self.estimators:
                 e.set_model(self.model)
         elif name == "ctrl.speed_kp":
-            self.foc.pi_w.k_p = value
+            if value < 0.0:
+                return False
+            self.foc.pi_w.set_gains(value, self.foc.pi_w.k_i)
         elif name == "ctrl.speed_ki":
-            self.foc.pi_w.k_i = value
+            if value < 0.0:
+                return False
+            self.foc.pi_w.set_gains(self.foc.pi_w.k_p, value)
         return True
 
     # -- the task --------------------------------------------------------------------------

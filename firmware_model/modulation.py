@@ -10,7 +10,8 @@ def svpwm_duties(u_alpha: float, u_beta: float, u_dc: float) -> tuple[float, flo
 
     Phase references from the inverse amplitude-invariant Clarke transform, plus the
     min-max zero sequence; linear up to |u_s| = u_dc/sqrt(3). Duties are clamped to [0, 1]
-    (overmodulation clips), and the caller limits |u_s| first to keep the angle.
+    (overmodulation clips), and the caller limits |u_s| first to keep the angle. With a DC
+    link below 1 V (not charged) the duties are 0.5: zero volts.
     """
     u_a = u_alpha
     u_b = -0.5 * u_alpha + _SQRT3_2 * u_beta

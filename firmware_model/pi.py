@@ -15,10 +15,15 @@ class PIController:
     __slots__ = ("I", "T_s", "k_i", "k_p", "k_t", "u_max", "u_min")
 
     def __init__(self, k_p: float, k_i: float, T_s: float, u_min: float, u_max: float) -> None:
-        self.k_p, self.k_i, self.T_s = k_p, k_i, T_s
-        self.k_t = k_i / k_p if k_p > 0 else 0.0
+        self.T_s = T_s
+        self.set_gains(k_p, k_i)
         self.u_min, self.u_max = u_min, u_max
         self.I = 0.0
+
+    def set_gains(self, k_p: float, k_i: float) -> None:
+        """Change the gains; the back-calculation gain k_t = k_i/k_p follows."""
+        self.k_p, self.k_i = k_p, k_i
+        self.k_t = k_i / k_p if k_p > 0 else 0.0
 
     def reset(self, I: float = 0.0) -> None:
         self.I = I

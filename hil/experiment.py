@@ -172,7 +172,7 @@ SCHEDULE_KEYS: dict[str, Any] = {
     "note": _Str(),
 }
 
-BOARD_DEFAULT_U_DC = {"DS1103": 560.0, "DS1104": 325.0}
+BOARD_DEFAULT_U_DC = {"DS1103": 620.0, "DS1104": 325.0}
 
 
 def _validate(data: Any, schema: dict[str, Any], where: str, src: str) -> dict[str, Any]:
@@ -358,8 +358,9 @@ def _validate_schedule(raw: Any, cfg: dict[str, Any], src: str) -> list[Schedule
                 params[pk] = _Num().check(pv)
             except ValueError as exc:
                 raise ExperimentError(f"{src}: [{where}] param.{pk}: {exc}") from None
-            if not (pk.startswith("ctrl.") or params[pk] > 0):
-                raise ExperimentError(f"{src}: [{where}] param.{pk}: expected a number > 0, got {pv!r}")
+            if not (params[pk] > 0 or (pk.startswith("ctrl.") and params[pk] == 0)):
+                expected = ">= 0" if pk.startswith("ctrl.") else "> 0"
+                raise ExperimentError(f"{src}: [{where}] param.{pk}: expected a number {expected}, got {pv!r}")
         vals["param"] = params
         out.append(ScheduleEntry(**vals))
     for n in range(1, len(out)):

@@ -52,7 +52,7 @@ class SensorSpec:
 class BenchConfig:
     motor: MotorParams
     T_s: float
-    u_dc: float = 560.0
+    u_dc: float = 620.0
     n_sub: int = 1
     load_model: str = "brake"        # "brake": powder brake; "active": ideal torque source
     brake: BrakeSpec = field(default_factory=BrakeSpec)
@@ -90,7 +90,7 @@ class Bench:
         self.vdc_sensor = DcLinkSensor(s.vdc_gain, 0.0, s.vdc_noise, r_v, cfg.adc)
         self.encoder = QuadratureEncoder(s.encoder_lines, cfg.encoder_counter_bits)
         self.T_L = 0.0          # active load command (N m)
-        self.T_c = self.brake.T_c
+        self.T_c = 0.0 if self.active_load else self.brake.T_c
         self.u_s = 0j
 
     # -- sensors at t_k --------------------------------------------------------------------
@@ -117,7 +117,8 @@ class Bench:
 
     # -- plant over [t_k, t_k+1] -----------------------------------------------------------
     def advance(self, d_a: float, d_b: float, d_c: float, enable: int, brake_cmd: float) -> None:
-        self.T_c = self.brake.step(0.0 if self.active_load else brake_cmd)
+        # With the ideal (active) load the brake is not mounted: no brake torque, no drag.
+        self.T_c = 0.0 if self.active_load else self.brake.step(brake_cmd)
         if enable:
             self.u_s = self.inverter.voltage(d_a, d_b, d_c)
             self.motor.step(self.u_s, self.T_L, self.T_c)

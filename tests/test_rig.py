@@ -90,11 +90,11 @@ def test_one_period_computation_delay(eckf_run):
     """The duties of sample k are applied over [t_k+1, t_k+2]: the true voltage over
     [t_k-1, t_k] (reported at k) is the voltage of the duties computed at k-2."""
     s = eckf_run.signals
-    u = np.array([duties_to_voltage(a, b, c, 560.0) for a, b, c in
+    u = np.array([duties_to_voltage(a, b, c, 620.0) for a, b, c in
                   zip(s["Pwm_DutyA"], s["Pwm_DutyB"], s["Pwm_DutyC"], strict=True)])
     on = s["Pwm_Enable"][:-2] == 1
     got = s["Tru_UsA"][2:] + 1j * s["Tru_UsB"][2:]
-    # Tolerance: Tru_Us resolution 0.02 V, duty resolution 2e-5 * 560 V = 0.011 V.
+    # Tolerance: Tru_Us resolution 0.02 V, duty resolution 2e-5 * 620 V = 0.012 V.
     assert np.max(np.abs(got[on] - u[:-2][on])) < 0.03
     # ...and not the duties of k-1 (the test can tell the two apart).
     on1 = s["Pwm_Enable"][:-1] == 1

@@ -57,3 +57,41 @@ def test_rig_frames_over_vcan0_seen_by_candump_and_decoded_by_cantools(tmp_path)
     assert r.returncode == 0, r.stderr
     assert r.stdout.count("BENCH_Meas(") == 50 and r.stdout.count("TGT_Pwm(") == 50
     assert "Pwm_DutyC: 0.75" in r.stdout
+
+
+def test_cantools_monitor_shows_the_rig_frames():
+    """``cantools monitor`` (curses, on a pseudo-terminal) decodes live rig frames with the DBC."""
+    import os
+    import pty
+    import select
+
+    codec = RigCodec()
+    master, slave = pty.openpty()
+    env = dict(os.environ, TERM="xterm", LINES="50", COLUMNS="160")
+    mon = subprocess.Popen([sys.executable, "-m", "cantools", "monitor", "-i", "socketcan", "-c", "vcan0",
+                            "--fd", str(DBC_PATH)], stdin=slave, stdout=slave, stderr=slave, env=env,
+                           close_fds=True)
+    os.close(slave)
+    screen = b""
+    try:
+        time.sleep(1.5)
+        with can.Bus(interface="socketcan", channel="vcan0", fd=True) as tx:
+            tel = codec["TGT_Telemetry"]
+            end = time.monotonic() + 4.0
+            k = 0
+            while time.monotonic() < end and b"Tel_SpeedEst" not in screen:
+                tx.send(can.Message(arbitration_id=tel.frame_id, is_extended_id=False, is_fd=True,
+                                    bitrate_switch=True,
+                                    data=tel.encode(k, 2, 0, 12.5, 0, 99.5, 99.25, 0.98, 0, 0, 2.1, 1.0, 2.1, 1.0)))
+                k += 1
+                r, _, _ = select.select([master], [], [], 0.05)
+                if r:
+                    try:
+                        screen += os.read(master, 65536)
+                    except OSError:
+                        break
+    finally:
+        mon.terminate()
+        mon.wait(5)
+        os.close(master)
+    assert b"TGT_Telemetry" in screen and b"Tel_SpeedEst" in screen, screen[-2000:]
