@@ -34,9 +34,10 @@ def read_frames(path: str | Path) -> Iterator[can.Message]:
         raise HilError(f"{path}: corrupt or truncated trace: {type(exc).__name__}: {exc}") from None
 
 
-def iter_decoded(path: str | Path, dbc: str | Path = DBC_PATH,
-                 only: list[str] | None = None) -> Iterator[tuple[float, int, str | None, dict | None]]:
-    """(timestamp, arbitration ID, message name, signals) for each frame of a trace."""
+def iter_decoded(path: str | Path, dbc: str | Path = DBC_PATH, only: list[str] | None = None,
+                 decode_choices: bool = True) -> Iterator[tuple[float, int, str | None, dict | None]]:
+    """(timestamp, arbitration ID, message name, signals) for each frame of a trace; with
+    ``decode_choices`` signals with a DBC value table show its label (Ref_Mode=RUN)."""
     codec = RigCodec(dbc, required={})
     wanted: set[int] | None = None
     if only:
@@ -49,6 +50,9 @@ def iter_decoded(path: str | Path, dbc: str | Path = DBC_PATH,
                     wanted.add(int(n, 16))
                 except ValueError:
                     raise HilError(f"--id {n!r}: neither a message of {dbc} nor a hex ID") from None
+    # Value tables (e.g. Ref_Mode 2 -> RUN) by message, for readable output.
+    choices = {c.frame_id: {s.name: s.choices for s in c.message.signals if s.choices}
+               for c in codec.by_name.values()}
     for msg in read_frames(path):
         if wanted is not None and msg.arbitration_id not in wanted:
             continue
@@ -57,6 +61,13 @@ def iter_decoded(path: str | Path, dbc: str | Path = DBC_PATH,
             yield msg.timestamp, msg.arbitration_id, None, None
             continue
         try:
-            yield msg.timestamp, msg.arbitration_id, c.name, c.decode_dict(msg.data)
+            values = c.decode_dict(msg.data)
         except FrameDecodeError as exc:
             yield msg.timestamp, msg.arbitration_id, c.name, {"error": str(exc)}
+            continue
+        if decode_choices:
+            for name, table in choices[c.frame_id].items():
+                label = table.get(int(values[name]))
+                if label is not None:
+                    values[name] = str(label)
+        yield msg.timestamp, msg.arbitration_id, c.name, values
