@@ -7,6 +7,8 @@ duties and telemetry values in attributes. No I/O, no clock (the node measures t
 from __future__ import annotations
 
 import math
+from array import array
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 from firmware_model.boards import BoardProfile
@@ -75,9 +77,7 @@ class TargetApplication:
         self.speed = EncoderSpeed(cal.encoder_lines, cfg.board.encoder_counter_bits, T_s,
                                   cfg.speed_window, cfg.speed_tau)
         self.flux_observer = CurrentModelObserver(cfg.model, T_s)
-        self.estimators: list[Estimator] = [
-            make_estimator(n, cfg.model, T_s, **cfg.estimator_options.get(n, {}))
-            for n in cfg.estimators]
+        self.estimators: list[Estimator] = [self._make(n) for n in cfg.estimators]
         names = [e.name for e in self.estimators]
         if cfg.feedback != "encoder" and cfg.feedback not in names:
             raise ValueError(f"feedback {cfg.feedback!r} is neither 'encoder' nor a running "
@@ -89,6 +89,10 @@ class TargetApplication:
         self.tel1: Estimator = order[0] if order else self.flux_observer
         self.tel2: Estimator | None = order[1] if len(order) > 1 else None
         self.foc = FieldOrientedController(cfg.model, T_s, cfg.foc)
+        # Optional task timer injected by the node (the application itself has no clock):
+        # per-estimator step times in ns, one entry per sample.
+        self.clock: Callable[[], int] | None = None
+        self.est_times = [array("d") for _ in self.estimators]
         self.n_flux = round(cfg.fluxing_time / T_s)
         self.mode = MODE_OFF
         self.w_m_ref = 0.0
@@ -106,6 +110,21 @@ class TargetApplication:
         self.w_m_meas = 0.0
         self.T_meas = 0.0
 
+    DETUNABLE = ("R_s", "R_R", "L_M", "L_sigma")
+
+    def _make(self, name: str) -> Estimator:
+        """An estimator with its options; the option ``detune`` = {R_s: f, ...} gives it its own
+        model, the firmware model's parameters times the factors (a detuned estimator beside a
+        controller that keeps the nominal model)."""
+        opts = dict(self.cfg.estimator_options.get(name, {}))
+        detune = opts.pop("detune", {})
+        if not isinstance(detune, dict) or set(detune) - set(self.DETUNABLE) or not all(
+                isinstance(f, (int, float)) and f > 0 for f in detune.values()):
+            raise ValueError(f"estimator {name!r}: detune must map some of {', '.join(self.DETUNABLE)} "
+                             f"to positive factors, got {detune!r}")
+        model = replace(self.cfg.model, **{k: getattr(self.cfg.model, k) * f for k, f in detune.items()})
+        return make_estimator(name, model, self.T_s, **opts)
+
     # -- inputs from other frames ---------------------------------------------------------
     def set_reference(self, mode: int, w_m_ref: float, psi_ref: float, load: float) -> None:
         self.mode, self.w_m_ref, self.psi_ref, self.load_cmd = int(mode), w_m_ref, psi_ref, load
@@ -116,14 +135,12 @@ class TargetApplication:
         if name is None or not math.isfinite(value):
             return False
         if name.startswith("est."):
-            # The estimators' and flux observer's model (detuning at run time); the
-            # controller keeps the tuning compiled from the model at start-up.
+            # The estimator plug-ins' model (detuning at run time). The controller's own
+            # flux observer and tuning keep the model compiled at start-up.
             if not value > 0.0:
                 return False
-            self.model = replace(self.model, **{name[4:]: value})
-            self.flux_observer.set_model(self.model)
             for e in self.estimators:
-                e.set_model(self.model)
+                e.set_model(replace(e.model, **{name[4:]: value}))
         elif name == "ctrl.speed_kp":
             if value < 0.0:
                 return False
@@ -152,8 +169,15 @@ class TargetApplication:
         u_a, u_b = u.real, u.imag
         theta_m = self.speed.theta_m
         self.flux_observer.step(i_alpha, i_beta, u_a, u_b, w_m_meas, theta_m)
-        for e in self.estimators:
-            e.step(i_alpha, i_beta, u_a, u_b, w_m_meas, theta_m)
+        clock = self.clock
+        if clock is None:
+            for e in self.estimators:
+                e.step(i_alpha, i_beta, u_a, u_b, w_m_meas, theta_m)
+        else:
+            for e, times in zip(self.estimators, self.est_times, strict=True):
+                t0 = clock()
+                e.step(i_alpha, i_beta, u_a, u_b, w_m_meas, theta_m)
+                times.append(clock() - t0)
         fb = self.fb
         if fb is None:
             w_fb, psi_a, psi_b = w_m_meas, self.flux_observer.psi_alpha, self.flux_observer.psi_beta

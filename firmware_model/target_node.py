@@ -27,6 +27,7 @@ class TargetNode:
                  report_timing: bool = True) -> None:
         self.bus = bus
         self.app = app
+        app.clock = time.perf_counter_ns     # per-estimator step times inside the task
         self.T_s = app.T_s
         self.telemetry_every = max(1, int(telemetry_every))
         self.status_every = status_every or max(1, round(0.01 / app.T_s))

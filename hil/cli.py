@@ -40,6 +40,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="python-can in-process interface (default hil_virtual: the virtual bus "
                         "with a cheaper copy; virtual: python-can's stock one)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     sub.add_parser("list", help="list the shipped experiment presets")
     d = sub.add_parser("decode", help="print the decoded frames of a trace file")
     d.add_argument("trace", type=Path, help="BLF, ASC, candump .log, or any python-can log file")
@@ -75,9 +76,15 @@ def cmd_run(a: argparse.Namespace) -> int:
     from hil.rig import run_experiment
     exp = load_experiment(a.experiment)
     out = a.out or Path("runs") / exp.name
-    res = run_experiment(exp, out, trace_format=a.trace_format, seed=a.seed,
-                         signals_format=a.signals_format, duration=a.duration, interface=a.bus,
-                         progress=not a.no_progress and sys.stderr.isatty())
+    kw = dict(trace_format=a.trace_format, seed=a.seed, signals_format=a.signals_format,
+              duration=a.duration, interface=a.bus, figures=not a.no_figures)
+    if exp.is_sweep:
+        from hil.sweep import run_sweep
+        print(f"{exp.name}: sweep of {len(exp.variants())} runs into {out}")
+        res = run_sweep(exp, out, progress=False, **kw)
+        print(f"  wrote {out / 'metrics.json'} ({res.summary['wall_time_s']:.1f} s)")
+        return 0
+    res = run_experiment(exp, out, progress=not a.no_progress and sys.stderr.isatty(), **kw)
     m = res.metrics
     st = m["speed_tracking"].get("steady", {})
     bus = m["bus"]

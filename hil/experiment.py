@@ -10,6 +10,7 @@ expected. See ``docs/experiments.md`` for the format.
 from __future__ import annotations
 
 import copy
+import itertools
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -103,6 +104,67 @@ class _Table:
 
 
 BOARD_DEFAULT = object()   # schema default filled in from the board after validation
+class _Windows:
+    """Named time windows for the metrics: { name = [t0, t1] }."""
+
+    def check(self, v: Any) -> dict[str, list[float]]:
+        if not isinstance(v, dict):
+            raise ValueError(f"expected a table of name = [t0, t1], got {_kind(v)} {v!r}")
+        out = {}
+        for name, w in v.items():
+            if (not isinstance(w, list) or len(w) != 2
+                    or not all(isinstance(t, (int, float)) and not isinstance(t, bool) for t in w)
+                    or not 0 <= w[0] < w[1]):
+                raise ValueError(f"window {name!r}: expected [t0, t1] with 0 <= t0 < t1, got {w!r}")
+            out[name] = [float(w[0]), float(w[1])]
+        return out
+
+
+class _Variants:
+    """[[sweep.variants]]: each { label = "...", set = { "dotted.key" = value, ... } }."""
+
+    def check(self, v: Any) -> list[dict]:
+        if not isinstance(v, list):
+            raise ValueError(f"expected an array of tables, got {_kind(v)}")
+        out, labels = [], set()
+        for n, var in enumerate(v, 1):
+            if not isinstance(var, dict) or set(var) - {"label", "set"} or "label" not in var:
+                raise ValueError(f"variant #{n}: expected a table with 'label' and 'set', got {var!r}")
+            if not isinstance(var["label"], str) or not var["label"] or var["label"] in labels:
+                raise ValueError(f"variant #{n}: label must be a distinct non-empty string")
+            labels.add(var["label"])
+            st = var.get("set", {})
+            if not isinstance(st, dict):
+                raise ValueError(f"variant {var['label']!r}: set must be a table of dotted keys")
+            out.append({"label": var["label"], "set": _flatten(st)})
+        return out
+
+
+class _Grid:
+    """[sweep] grid = { "dotted.key" = [v1, v2, ...] }: one run per value (product over keys)."""
+
+    def check(self, v: Any) -> dict[str, list]:
+        if not isinstance(v, dict):
+            raise ValueError(f"expected a table of dotted key = [values], got {_kind(v)}")
+        flat = _flatten(v)
+        for k, vals in flat.items():
+            if not isinstance(vals, list) or not vals:
+                raise ValueError(f"grid {k!r}: expected a non-empty array of values, got {vals!r}")
+        return flat
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} -> {"a.b": 1} (TOML dotted keys arrive nested)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
 POS = _Num(0.0, lo_open=True)
 NONNEG = _Num(0.0)
 
@@ -158,7 +220,13 @@ SCHEMA: dict[str, Any] = {
     },
     "metrics": {
         "settle": (NONNEG, 0.3),
+        "windows": (_Windows(), {}),
     },
+    "sweep": {
+        "variants": (_Variants(), []),
+        "grid": (_Grid(), {}),
+    },
+    "paper": (_Table(), {}),
 }
 
 SCHEDULE_KEYS: dict[str, Any] = {
@@ -277,6 +345,8 @@ class Experiment:
         schedule = _validate_schedule(sched_raw, cfg, source)
         exp = cls(cfg, schedule, source)
         exp._check_names()
+        if exp.is_sweep:
+            exp.variants()      # validate every variant now, not mid-sweep
         return exp
 
     def _check_names(self) -> None:
@@ -296,6 +366,10 @@ class Experiment:
             running = ", ".join(t["estimators"]) or "none"
             raise ExperimentError(f"{src}: [target] feedback: {t['feedback']!r} must be 'encoder' "
                                   f"or one of the running estimators (running: {running})")
+        for name, (_t0, t1) in cfg["metrics"]["windows"].items():
+            if t1 > cfg["duration"]:
+                raise ExperimentError(f"{src}: [metrics] windows: {name!r} ends at {t1} s, after the "
+                                      f"end of the experiment ({cfg['duration']} s)")
         for name, opts in t["estimator_options"].items():
             if name not in t["estimators"] or not isinstance(opts, dict):
                 running = ", ".join(t["estimators"]) or "none"
@@ -310,11 +384,60 @@ class Experiment:
                          for e in self.schedule]
         return d
 
+    @property
+    def is_sweep(self) -> bool:
+        sw = self.config["sweep"]
+        return bool(sw["variants"] or sw["grid"])
+
+    def variants(self) -> list[tuple[str, dict[str, Any], Experiment]]:
+        """(label, settings, experiment) of each run of a sweep; [] if not a sweep.
+
+        Settings are dotted keys into the experiment (``"target.model.R_s"``,
+        ``"sensors.current_noise"``, ``"schedule.3.speed"`` for the 4th entry); each
+        variant is revalidated, and its errors name the variant.
+        """
+        sw = self.config["sweep"]
+        runs: list[tuple[str, dict[str, Any]]] = [(v["label"], v["set"]) for v in sw["variants"]]
+        if sw["grid"]:
+            keys = list(sw["grid"])
+            for values in itertools.product(*(sw["grid"][k] for k in keys)):
+                st = dict(zip(keys, values, strict=True))
+                runs.append((", ".join(f"{k.split('.')[-1]}={v}" for k, v in st.items()), st))
+        out = []
+        for label, st in runs:
+            d = self.to_dict()
+            d.pop("sweep")
+            d["name"] = f"{self.name}[{label}]"
+            for key, value in st.items():
+                try:
+                    _set_dotted(d, key, value)
+                except (KeyError, IndexError, TypeError, ValueError):
+                    raise ExperimentError(f"{self.source}: [sweep] {label!r}: {key!r} is not a key of "
+                                          f"the experiment") from None
+            try:
+                out.append((label, st, Experiment.from_dict(d, f"{self.source} [sweep] {label!r}")))
+            except ExperimentError as exc:
+                raise ExperimentError(str(exc)) from None
+        return out
+
     def with_changes(self, **changes: Any) -> Experiment:
         """A copy with top-level keys replaced (e.g. ``seed=3``, ``duration=1.0``), revalidated."""
         d = self.to_dict()
         d.update(changes)
         return Experiment.from_dict(d, self.source)
+
+
+def _set_dotted(d: dict[str, Any], key: str, value: Any) -> None:
+    """d["a"]["b"] = value for key "a.b"; integers index arrays ("schedule.2.speed").
+    Unknown keys are created here and rejected by the revalidation that follows."""
+    parts = key.split(".")
+    node: Any = d
+    for p in parts[:-1]:
+        node = node[int(p)] if isinstance(node, list) else node.setdefault(p, {})
+    if isinstance(node, list):
+        node[int(parts[-1])] = value
+    else:
+        node[parts[-1]] = value
 
 
 def _validate_schedule(raw: Any, cfg: dict[str, Any], src: str) -> list[ScheduleEntry]:

@@ -65,21 +65,43 @@ def speed_tracking(sig: Mapping[str, np.ndarray], settle: float) -> dict:
     return out
 
 
-def estimation(sig: Mapping[str, np.ndarray], settle: float, slots: Iterable[str]) -> dict:
-    """Estimation errors (true minus estimated, the papers' sign) of the telemetry slots.
+SLOT_COLUMNS = (("Tel_SpeedEst", "Tel_FluxEst"), ("Tel_SpeedEst2", "Tel_FluxEst2"))
 
-    ``slots`` names the estimators in telemetry slots 1 and 2 (Tel_SpeedEst/FluxEst,
-    Tel_SpeedEst2/FluxEst2); the errors are over the steady samples (see steady_mask).
-    """
-    mask = steady_mask(sig, settle)
+
+def _errors(sig: Mapping[str, np.ndarray], mask: np.ndarray, slots: Iterable[str]) -> dict:
     out: dict = {}
     if "Tel_SpeedMeas" in sig and "Tru_Speed" in sig:
         out["encoder_speed_error"] = _stats((sig["Tru_Speed"] - sig["Tel_SpeedMeas"])[mask])
-    cols = (("Tel_SpeedEst", "Tel_FluxEst"), ("Tel_SpeedEst2", "Tel_FluxEst2"))
-    for name, (w, psi) in zip(slots, cols, strict=False):
+    for name, (w, psi) in zip(slots, SLOT_COLUMNS, strict=False):
         if w in sig and "Tru_Speed" in sig:
-            out[name] = {"speed_error": _stats((sig["Tru_Speed"] - sig[w])[mask]),
-                         "flux_error": _stats((sig["Tru_FluxMag"] - sig[psi])[mask])}
+            ew = (sig["Tru_Speed"] - sig[w])[mask]
+            ep = (sig["Tru_FluxMag"] - sig[psi])[mask]
+            d = {"speed_error": _stats(ew), "flux_error": _stats(ep)}
+            # The paper's "mean error (%)": mean error relative to the mean true value.
+            w_true = np.nanmean(np.abs(sig["Tru_Speed"][mask])) if mask.any() else np.nan
+            p_true = np.nanmean(sig["Tru_FluxMag"][mask]) if mask.any() else np.nan
+            if d["speed_error"].get("n") and w_true > 0:
+                d["speed_error"]["mean_percent"] = float(100 * d["speed_error"]["mean"] / w_true)
+            if d["flux_error"].get("n") and p_true > 0:
+                d["flux_error"]["mean_percent"] = float(100 * d["flux_error"]["mean"] / p_true)
+            out[name] = d
+    return out
+
+
+def estimation(sig: Mapping[str, np.ndarray], settle: float, slots: Iterable[str],
+               windows: Mapping[str, Iterable[float]] | None = None) -> dict:
+    """Estimation errors (true minus estimated, the papers' sign) of the telemetry slots.
+
+    ``slots`` names the estimators in telemetry slots 1 and 2 (Tel_SpeedEst/FluxEst,
+    Tel_SpeedEst2/FluxEst2). ``steady``: over the steady samples (see steady_mask); and over
+    each named window [t0, t1) of the experiment's ``[metrics] windows``.
+    """
+    slots = tuple(slots)
+    out = {"steady": _errors(sig, steady_mask(sig, settle), slots)}
+    t = sig["t"]
+    for name, (t0, t1) in (windows or {}).items():
+        out.setdefault("windows", {})[name] = {"t0": t0, "t1": t1,
+                                               **_errors(sig, (t >= t0) & (t < t1), slots)}
     return out
 
 
@@ -118,11 +140,22 @@ def bus_metrics(frame_ids: Mapping[int, int], sizes: Mapping[int, tuple[int, boo
     return out
 
 
-def timing(turnarounds_us: np.ndarray, T_s: float, overruns: int) -> dict:
+def timing(turnarounds_us: np.ndarray, T_s: float, overruns: int,
+           estimator_ns: Mapping[str, np.ndarray] | None = None) -> dict:
+    """Task turnaround statistics and, per estimator, its step time inside the task."""
     a = np.asarray(turnarounds_us, dtype=float)
     if a.size == 0:
         return {"samples": 0}
     p50, p99 = np.percentile(a, [50, 99])
-    return {"samples": int(a.size), "turnaround_us_p50": float(p50), "turnaround_us_p99": float(p99),
-            "turnaround_us_max": float(a.max()), "turnaround_us_mean": float(a.mean()),
-            "budget_us": T_s * 1e6, "overruns": int(overruns)}
+    out = {"samples": int(a.size), "turnaround_us_p50": float(p50), "turnaround_us_p99": float(p99),
+           "turnaround_us_max": float(a.max()), "turnaround_us_mean": float(a.mean()),
+           "budget_us": T_s * 1e6, "overruns": int(overruns)}
+    est = {}
+    for name, ns in (estimator_ns or {}).items():
+        e = np.asarray(ns, dtype=float) * 1e-3
+        if e.size:
+            q50, q99 = np.percentile(e, [50, 99])
+            est[name] = {"step_us_p50": float(q50), "step_us_p99": float(q99), "step_us_mean": float(e.mean())}
+    if est:
+        out["estimators"] = est
+    return out

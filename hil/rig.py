@@ -82,8 +82,10 @@ def versions() -> dict[str, str]:
 def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = "blf",
                    seed: int | None = None, signals_format: str = "npz",
                    progress: bool = False, dbc_path: str | Path = DBC_PATH,
-                   duration: float | None = None, interface: str = "hil_virtual") -> RunResult:
-    """Run an experiment in one process and write the run directory.
+                   duration: float | None = None, interface: str = "hil_virtual",
+                   figures: bool = False) -> RunResult:
+    """Run an experiment in one process and write the run directory (with PNG figures if
+    ``figures``).
 
     ``interface`` is the python-can interface of the in-process bus: ``hil_virtual``
     (default, :mod:`hil.inproc`) or python-can's stock ``virtual``; both give the same trace.
@@ -177,11 +179,13 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         "wall_time_s": wall,
         "real_time_factor": sim_time / wall if wall > 0 else None,
         "speed_tracking": metrics.speed_tracking(sig, settle) if n_done else {},
-        "estimation": metrics.estimation(sig, settle, app.telemetry_slots()) if n_done else {},
+        "estimation": metrics.estimation(sig, settle, app.telemetry_slots(),
+                                         exp.config["metrics"]["windows"]) if n_done else {},
         "bus": metrics.bus_metrics(recorder.frame_ids, sizes, names, sim_time,
                                    codec.nominal_bitrate, codec.data_bitrate),
-        "target_timing": metrics.timing(np.frombuffer(target.turnarounds, dtype=float), T_s,
-                                        target.overruns),
+        "target_timing": metrics.timing(
+            np.frombuffer(target.turnarounds, dtype=float), T_s, target.overruns,
+            {e.name: np.frombuffer(ts, dtype=float) for e, ts in zip(app.estimators, app.est_times, strict=True)}),
         "nodes": {
             "bench": {"pwm_missing": bench_node.pwm_missing_total,
                       "pwm_out_of_sequence": bench_node.pwm_late_or_stale,
@@ -210,6 +214,9 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         "command": sys.argv,
         "bus": {"interface": interface, "channel": channel},
     }
+    if figures and n_done > 1:
+        from hil.figures import run_figures
+        run_figures(sig, out, app.telemetry_slots(), exp.name)
     (out / "metrics.json").write_text(json.dumps(m, indent=2, default=float) + "\n")
     (out / "run.json").write_text(json.dumps(run, indent=2, default=str) + "\n")
     if ended == "interrupted":

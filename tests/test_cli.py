@@ -125,9 +125,13 @@ def test_bad_cli_arguments(tmp_path, args, fragment):
 
 
 # -- run ------------------------------------------------------------------------------------
+FIGURES = ["currents.png", "flux.png", "speed.png", "torque.png"]
+
+
 def test_run_writes_the_run_directory(runs):
     out = runs["blf"]
-    assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "run.json", "signals.npz", "trace.blf"]
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["metrics.json", "run.json", "signals.npz", "trace.blf", *FIGURES])
     m = json.loads((out / "metrics.json").read_text())
     assert m["experiment"] == PRESET and m["ended"] == "completed" and m["samples"] == 500
     assert isinstance(m["real_time_factor"], float) and m["real_time_factor"] > 0
@@ -148,7 +152,7 @@ def test_run_writes_the_run_directory(runs):
 @pytest.mark.parametrize("fmt", ["asc", "log"])
 def test_run_other_trace_formats(runs, fmt):
     files = sorted(p.name for p in runs[fmt].iterdir())
-    assert files == ["metrics.json", "run.json", "signals.npz", f"trace.{fmt}"]
+    assert files == sorted(["metrics.json", "run.json", "signals.npz", f"trace.{fmt}", *FIGURES])
     assert json.loads((runs[fmt] / "run.json").read_text())["trace_format"] == fmt
 
 
@@ -245,3 +249,8 @@ def test_cantools_decodes_our_candump_log(runs):
         assert message in r.stdout
     for signal in ("Ref_Mode: RUN", "Meas_VdcAdc:", "Pwm_DutyA:", "Tel_State:"):
         assert signal in r.stdout
+
+
+def test_no_figures(tmp_path):
+    run(tmp_path / "nf", "--no-figures")
+    assert not list((tmp_path / "nf").glob("*.png"))

@@ -563,18 +563,20 @@ def make_app(**kw) -> TargetApplication:
                                           model=firmware_model_of(get_motor("alonge2014")), **kw))
 
 
-def test_set_param_changes_the_estimators_model():
+def test_set_param_changes_the_estimators_model_only():
+    """est.* detunes the estimator plug-ins; the controller's own flux observer (the sensored
+    drive's orientation) and its tuning keep the model compiled at start-up."""
     app = make_app(estimators=("current_model",))
     est = app.estimators[0]
+    nominal = app.model
     assert app.set_param(16, 20.0) is True                # est.R_s
-    assert app.model.R_s == 20.0
-    assert app.flux_observer.model.R_s == 20.0
     assert est.model.R_s == 20.0
-    e_before = app.flux_observer.e
-    assert app.set_param(17, 2.0 * app.model.R_R) is True  # est.R_R: the observer's pole moves
-    assert app.flux_observer.e == pytest.approx(math.exp(-app.model.a22 * app.T_s), rel=1e-15)
-    assert app.flux_observer.e < e_before
-    assert est.e == app.flux_observer.e
+    assert app.model is nominal and app.flux_observer.model is nominal
+    e_before = est.e
+    assert app.set_param(17, 2.0 * nominal.R_R) is True   # est.R_R: the estimator's pole moves
+    assert est.e == pytest.approx(math.exp(-est.model.a22 * app.T_s), rel=1e-15)
+    assert est.e < e_before
+    assert app.flux_observer.e == e_before                 # the controller's observer did not move
     assert app.set_param(32, 0.5) is True and app.foc.pi_w.k_p == 0.5
     assert app.set_param(33, 7.0) is True and app.foc.pi_w.k_i == 7.0
 
@@ -595,7 +597,7 @@ def test_set_param_non_finite_is_refused(pid, value):
     model, kp, ki = app.model, app.foc.pi_w.k_p, app.foc.pi_w.k_i
     assert app.set_param(pid, value) is False
     assert app.model is model and app.flux_observer.model is model
-    assert app.estimators[0].model is model
+    assert app.estimators[0].model == model
     assert (app.foc.pi_w.k_p, app.foc.pi_w.k_i) == (kp, ki)
 
 

@@ -11,10 +11,14 @@ from typing import Any
 
 from firmware_model.estimators.base import Estimator, EstimatorFactory
 from firmware_model.estimators.current_model import CurrentModelObserver
+from firmware_model.estimators.eckf import ECKF
+from firmware_model.estimators.ekf5 import EKF5
 from firmware_model.machine_model import MotorModel
 
 ESTIMATORS: dict[str, EstimatorFactory] = {
     "current_model": CurrentModelObserver,
+    "eckf": ECKF,
+    "ekf5": EKF5,
 }
 
 
@@ -23,7 +27,10 @@ def make_estimator(name: str, model: MotorModel, T_s: float, **options: Any) -> 
         factory = ESTIMATORS[name]
     except KeyError:
         raise KeyError(f"unknown estimator {name!r}; known: {', '.join(sorted(ESTIMATORS))}") from None
-    return factory(model, T_s, **options)
+    try:
+        return factory(model, T_s, **options)
+    except TypeError as exc:   # unknown or mistyped option
+        raise ValueError(f"estimator {name!r}: {exc}") from None
 
 
 __all__ = ["ESTIMATORS", "Estimator", "EstimatorFactory", "make_estimator"]

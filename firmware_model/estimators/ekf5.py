@@ -1,0 +1,104 @@
+"""The 5th-order real EKF on the same model, with constant speed: the ECKF paper's comparison.
+
+State (i_alpha, i_beta, psi_alpha, psi_beta, omega) of eqs. (1)-(4) with d(omega)/dt = 0,
+Euler-discretized like (21); measurement (i_alpha, i_beta), so H P H^T + R is 2x2 and the
+gain needs its inverse (an explicit 2x2 inversion, "an ad hoc 2x2 inversion algorithm" as
+in the paper's Sec. 7). Noise covariances mapped from the ECKF's: Q5 = diag(q1, q1, q2, q2,
+q3), R5 = R I2 (a circular complex variance q splits into q/2 per real component; scaling
+Q and R together leaves the gain unchanged).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from firmware_model.machine_model import MotorModel
+
+
+def measurement_update(x: list, P: list, y0: Any, y1: Any, R: Any) -> None:
+    """Real EKF update with H = [I2 0]: S = P[:2,:2] + R I, K = P[:, :2] S^-1."""
+    s00 = P[0][0] + R
+    s01 = P[0][1]
+    s10 = P[1][0]
+    s11 = P[1][1] + R
+    inv_det = 1.0 / (s00 * s11 - s01 * s10)
+    i00, i01, i10, i11 = s11 * inv_det, -s01 * inv_det, -s10 * inv_det, s00 * inv_det
+    e0 = y0 - x[0]
+    e1 = y1 - x[1]
+    K = [(P[i][0] * i00 + P[i][1] * i10, P[i][0] * i01 + P[i][1] * i11) for i in range(5)]
+    for i in range(5):
+        x[i] = x[i] + K[i][0] * e0 + K[i][1] * e1
+    r0, r1 = P[0][:], P[1][:]
+    for i in range(5):
+        k0, k1 = K[i]
+        row = P[i]
+        for j in range(5):
+            row[j] = row[j] - (k0 * r0[j] + k1 * r1[j])
+
+
+def time_update(x: list, P: list, u0: Any, u1: Any, c: Sequence[float], Q: Sequence[float]) -> None:
+    """x = g(x, u), P = F P F^T + Q with the 5x5 Jacobian; dense products."""
+    a11t, f1t, a22, a21t, T = c
+    ia, ib, pa, pb, w = x
+    f1a22 = f1t * a22
+    b = 1.0 - a22 * T
+    F = ((a11t, 0.0, f1a22, f1t * w, f1t * pb),
+         (0.0, a11t, -f1t * w, f1a22, -f1t * pa),
+         (a21t, 0.0, b, -T * w, -T * pb),
+         (0.0, a21t, T * w, b, T * pa),
+         (0.0, 0.0, 0.0, 0.0, 1.0))
+    x[0] = a11t * ia + f1a22 * pa + f1t * w * pb + f1t * u0
+    x[1] = a11t * ib + f1a22 * pb - f1t * w * pa + f1t * u1
+    x[2] = a21t * ia + b * pa - T * w * pb
+    x[3] = a21t * ib + b * pb + T * w * pa
+    FP = [[sum(F[i][k] * P[k][j] for k in range(5)) for j in range(5)] for i in range(5)]
+    for i in range(5):
+        row, fp = P[i], FP[i]
+        for j in range(5):
+            Fj = F[j]
+            row[j] = fp[0] * Fj[0] + fp[1] * Fj[1] + fp[2] * Fj[2] + fp[3] * Fj[3] + fp[4] * Fj[4]
+        row[i] = row[i] + Q[i]
+
+
+class EKF5:
+    """5th-order real EKF with constant speed (estimator plug-in ``ekf5``; sensorless)."""
+
+    name = "ekf5"
+    uses_speed_sensor = False
+
+    def __init__(self, model: MotorModel, T_s: float, *, Q: Sequence[float] = (1.0, 1e-3, 10.0),
+                 R: float = 1.0, P0: Sequence[float] = (1.0, 1.0, 1.0), name: str | None = None) -> None:
+        if len(Q) != 3 or len(P0) != 3 or min(Q) < 0 or min(P0) < 0 or not R > 0:
+            raise ValueError("ekf5: Q and P0 need 3 non-negative entries (current, flux, speed) and R > 0")
+        self.T_s = T_s
+        q1, q2, q3 = (float(q) for q in Q)
+        self.Q = (q1, q1, q2, q2, q3)
+        self.R = float(R)
+        p1, p2, p3 = (float(p) for p in P0)
+        self.P0 = (p1, p1, p2, p2, p3)
+        if name:
+            self.name = name
+        self.set_model(model)
+        self.reset()
+
+    def set_model(self, model: MotorModel) -> None:
+        T = self.T_s
+        self.model = model
+        self.p = model.p
+        self.c = (1.0 - model.a11 * T, model.f1 * T, model.a22, model.a21 * T, T)
+
+    def reset(self) -> None:
+        self.x: list[float] = [0.0] * 5
+        self.P: list[list[float]] = [[self.P0[i] if i == j else 0.0 for j in range(5)] for i in range(5)]
+        self.w_m_hat = 0.0
+        self.psi_alpha = 0.0
+        self.psi_beta = 0.0
+
+    def step(self, i_alpha: float, i_beta: float, u_alpha: float, u_beta: float,
+             w_m_meas: float, theta_m_meas: float) -> None:
+        x, P = self.x, self.P
+        measurement_update(x, P, i_alpha, i_beta, self.R)
+        self.psi_alpha, self.psi_beta = x[2], x[3]
+        self.w_m_hat = x[4] / self.p
+        time_update(x, P, u_alpha, u_beta, self.c, self.Q)

@@ -1,0 +1,129 @@
+"""Figures of a run, like the papers' (PNG, matplotlib with the Agg backend).
+
+``run_figures`` draws, from a run's signal table: speed (reference, true, encoder, the
+estimators) and the speed estimation errors; flux magnitude (true, estimated) and its
+errors; the stator currents; the load torque (true, torque sensor) and T_e. Long runs are
+decimated for drawing only (at most ``max_points`` per line).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from hil.metrics import SLOT_COLUMNS
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _dec(sig: Mapping[str, np.ndarray], max_points: int) -> tuple[slice, np.ndarray]:
+    n = len(sig["t"])
+    step = max(1, n // max_points)
+    sl = slice(0, n, step)
+    return sl, sig["t"][sl]
+
+
+def run_figures(sig: Mapping[str, np.ndarray], out_dir: str | Path, slots: Sequence[str],
+                title: str = "", max_points: int = 20000) -> list[Path]:
+    plt = _plt()
+    out = Path(out_dir)
+    sl, t = _dec(sig, max_points)
+    slots = list(slots)[:2]
+    paths = []
+
+    def save(fig, name: str) -> None:
+        fig.suptitle(title, fontsize=10)
+        fig.tight_layout()
+        p = out / name
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+
+    has = [n for n, (w, _) in zip(slots, SLOT_COLUMNS, strict=False) if w in sig]
+    # Speed and its estimation errors (the papers' e = true - estimated).
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    if "Ref_Speed" in sig:
+        ax[0].plot(t, sig["Ref_Speed"][sl], "k--", lw=1, label="reference")
+    ax[0].plot(t, sig["Tru_Speed"][sl], "k", lw=1.2, label="true")
+    if "Tel_SpeedMeas" in sig:
+        ax[0].plot(t, sig["Tel_SpeedMeas"][sl], color="0.6", lw=0.8, label="encoder")
+    for name, (w, _) in zip(has, SLOT_COLUMNS, strict=False):
+        ax[0].plot(t, sig[w][sl], lw=0.9, label=f"{name} estimate")
+        ax[1].plot(t, (sig["Tru_Speed"] - sig[w])[sl], lw=0.8, label=f"{name}")
+    ax[0].set_ylabel("speed (rad/s)")
+    ax[0].legend(fontsize=8)
+    ax[1].set_ylabel("speed error (rad/s)")
+    ax[1].set_xlabel("t (s)")
+    if has:
+        ax[1].legend(fontsize=8)
+    save(fig, "speed.png")
+    # Flux magnitude and its errors.
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    ax[0].plot(t, sig["Tru_FluxMag"][sl], "k", lw=1.2, label="true |psi_R|")
+    if "Ref_Flux" in sig:
+        ax[0].plot(t, sig["Ref_Flux"][sl], "k--", lw=1, label="reference")
+    for name, (_, psi) in zip(has, SLOT_COLUMNS, strict=False):
+        ax[0].plot(t, sig[psi][sl], lw=0.9, label=f"{name} estimate")
+        ax[1].plot(t, (sig["Tru_FluxMag"] - sig[psi])[sl], lw=0.8, label=name)
+    ax[0].set_ylabel("flux (Wb)")
+    ax[0].legend(fontsize=8)
+    ax[1].set_ylabel("flux error (Wb)")
+    ax[1].set_xlabel("t (s)")
+    save(fig, "flux.png")
+    # Stator currents (alpha, beta): true and measured.
+    fig, ax = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    ax[0].plot(t, sig["Tru_IsA"][sl], lw=0.8, label="i_alpha true")
+    if "Meas_Ia" in sig:
+        ax[0].plot(t, sig["Meas_Ia"][sl], lw=0.5, alpha=0.7, label="i_alpha measured")
+    ax[1].plot(t, sig["Tru_IsB"][sl], lw=0.8, label="i_beta true")
+    ax[0].set_ylabel("A")
+    ax[1].set_ylabel("A")
+    ax[1].set_xlabel("t (s)")
+    ax[0].legend(fontsize=8)
+    ax[1].legend(fontsize=8)
+    save(fig, "currents.png")
+    # Torques.
+    fig, ax = plt.subplots(1, 1, figsize=(8, 3.5))
+    if "Meas_Torque" in sig:
+        ax.plot(t, sig["Meas_Torque"][sl], color="0.6", lw=0.6, label="torque sensor")
+    ax.plot(t, sig["Tru_Load"][sl], "k", lw=1.2, label="load torque")
+    ax.plot(t, sig["Tru_Te"][sl], lw=0.8, label="T_e")
+    ax.set_ylabel("N m")
+    ax.set_xlabel("t (s)")
+    ax.legend(fontsize=8)
+    save(fig, "torque.png")
+    return paths
+
+
+def sweep_figure(rows: Sequence[Mapping], out: str | Path, title: str = "") -> Path | None:
+    """Steady-state estimation errors against a one-key grid (the robustness figures)."""
+    keys = {tuple(r["set"]) for r in rows}
+    if len(keys) != 1 or len(next(iter(keys))) != 1:
+        return None
+    key = next(iter(keys))[0]
+    xs = [r["set"][key] for r in rows]
+    if not all(isinstance(x, (int, float)) for x in xs):
+        return None
+    plt = _plt()
+    names = sorted({n for r in rows for n in r.get("errors", {})})
+    fig, ax = plt.subplots(2, 1, figsize=(6, 6), sharex=True)
+    for n in names:
+        ax[0].plot(xs, [r["errors"].get(n, {}).get("flux_mean", np.nan) for r in rows], "o-", label=n)
+        ax[1].plot(xs, [r["errors"].get(n, {}).get("speed_mean", np.nan) for r in rows], "o-", label=n)
+    ax[0].set_ylabel("flux error (Wb)")
+    ax[1].set_ylabel("speed error (rad/s)")
+    ax[1].set_xlabel(f"{key} (factor of nominal)")
+    ax[0].legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    p = Path(out)
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p

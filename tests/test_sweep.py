@@ -1,0 +1,54 @@
+"""Sweeps (variants and grids in one experiment file) and the figures."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hil import Experiment, ExperimentError
+from hil.sweep import run_sweep
+
+
+def _base(**over):
+    d = {"name": "sw", "board": "DS1104", "motor": "wang2016", "duration": 0.3,
+         "target": {"fluxing_time": 0.05, "estimators": ["current_model"], "report_timing": False},
+         "metrics": {"windows": {"w": [0.2, 0.3]}},
+         "schedule": [{"t": 0.0, "mode": "RUN", "flux": 0.5578, "speed": 0.0}, {"t": 0.1, "speed": 10.0}]}
+    d.update(over)
+    return d
+
+
+def test_variants_and_grid_expand_and_validate():
+    exp = Experiment.from_dict(_base(sweep={
+        "variants": [{"label": "noisy", "set": {"sensors.current_noise": 0.01}}],
+        "grid": {"target.estimator_options.current_model.detune.R_R": [1.0, 2.0]}}))
+    labels = [label for label, _, _ in exp.variants()]
+    assert labels == ["noisy", "R_R=1.0", "R_R=2.0"]
+    v = exp.variants()[2][2]
+    assert v.config["target"]["estimator_options"]["current_model"]["detune"]["R_R"] == 2.0
+    assert v.name == "sw[R_R=2.0]" and not v.is_sweep
+    with pytest.raises(ExperimentError, match=r"\[sweep\] 'bad'.*\[sensors\] current_nose: unknown key"):
+        Experiment.from_dict(_base(sweep={"variants": [{"label": "bad", "set": {"sensors.current_nose": 1}}]}))
+    with pytest.raises(ExperimentError, match="distinct"):
+        Experiment.from_dict(_base(sweep={"variants": [{"label": "a", "set": {}}, {"label": "a", "set": {}}]}))
+    with pytest.raises(ExperimentError, match="non-empty array"):
+        Experiment.from_dict(_base(sweep={"grid": {"seed": 3}}))
+    with pytest.raises(ExperimentError, match=r"windows.*after the end"):
+        Experiment.from_dict(_base(metrics={"windows": {"w": [0.2, 0.5]}}))
+
+
+def test_sweep_runs_every_variant_and_summarises(tmp_path):
+    exp = Experiment.from_dict(_base(sweep={"grid": {"target.estimator_options.current_model.detune.R_R": [1.0, 2.0]}},
+                                     paper={"source": "test"}))
+    res = run_sweep(exp, tmp_path, figures=True, log=lambda *a: None)
+    summary = json.loads((tmp_path / "metrics.json").read_text())
+    assert summary == json.loads(json.dumps(res.summary, default=float))
+    rows = summary["rows"]
+    assert [r["label"] for r in rows] == ["R_R=1.0", "R_R=2.0"] and summary["paper"] == {"source": "test"}
+    for r in rows:
+        assert (tmp_path / r["dir"] / "trace.blf").exists() and (tmp_path / r["dir"] / "speed.png").exists()
+    # A detuned rotor resistance makes the current model's flux estimate wrong: the sweep shows it.
+    nominal, detuned = (r["errors"]["current_model"]["flux_mean"] for r in rows)
+    assert abs(detuned) > 10 * abs(nominal)
+    assert (tmp_path / "sweep.png").stat().st_size > 10_000
