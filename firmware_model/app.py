@@ -15,6 +15,7 @@ from firmware_model.boards import BoardProfile
 from firmware_model.estimators import Estimator, make_estimator
 from firmware_model.estimators.current_model import CurrentModelObserver
 from firmware_model.foc import FieldOrientedController, FocConfig
+from firmware_model.ifoc import IndirectOrientation
 from firmware_model.machine_model import MotorModel
 from firmware_model.modulation import duties_to_voltage, svpwm_duties
 from firmware_model.speed_sensor import EncoderSpeed
@@ -57,6 +58,7 @@ class TargetConfig:
     flux_ready: float = 0.9        # fraction of the flux reference that ends fluxing
     speed_window: float = 2e-3     # s, encoder difference window
     speed_tau: float = 2e-3        # s, encoder speed low-pass
+    orientation: str = "direct"    # "direct": the flux estimate's angle; "indirect": slip angle (IFOC)
 
 
 class TargetApplication:
@@ -89,6 +91,9 @@ class TargetApplication:
         self.tel1: Estimator = order[0] if order else self.flux_observer
         self.tel2: Estimator | None = order[1] if len(order) > 1 else None
         self.foc = FieldOrientedController(cfg.model, T_s, cfg.foc)
+        if cfg.orientation not in ("direct", "indirect"):
+            raise ValueError(f"orientation must be 'direct' or 'indirect', not {cfg.orientation!r}")
+        self.ifoc = IndirectOrientation(cfg.model, T_s) if cfg.orientation == "indirect" else None
         # Optional task timer injected by the node (the application itself has no clock):
         # per-estimator step times in ns, one entry per sample.
         self.clock: Callable[[], int] | None = None
@@ -186,8 +191,16 @@ class TargetApplication:
 
         state = self._next_state(psi_a, psi_b)
         if state == FLUXING or state == RUN:
-            u_alpha, u_beta = self.foc.step(i_alpha, i_beta, psi_a, psi_b, w_fb, self.w_m_ref,
-                                            self.psi_ref, u_dc, state == RUN)
+            ifoc = self.ifoc
+            if ifoc is None:
+                u_alpha, u_beta = self.foc.step(i_alpha, i_beta, psi_a, psi_b, w_fb, self.w_m_ref,
+                                                self.psi_ref, u_dc, state == RUN)
+            else:
+                # Indirect FOC: the slip angle for the frame, the open-loop flux for the flux loop.
+                u_alpha, u_beta = self.foc.step(i_alpha, i_beta, ifoc.psi * ifoc.c, ifoc.psi * ifoc.s,
+                                                w_fb, self.w_m_ref, self.psi_ref, u_dc, state == RUN,
+                                                (ifoc.c, ifoc.s))
+                ifoc.step(self.foc.i_d, self.foc.i_q_ref, self.psi_ref, w_fb)
             self.d_a, self.d_b, self.d_c = svpwm_duties(u_alpha, u_beta, u_dc)
             self.enable = 1
             self.u_next = duties_to_voltage(self.d_a, self.d_b, self.d_c, u_dc)
@@ -224,6 +237,8 @@ class TargetApplication:
     def _enter(self, state: int) -> None:
         if state in (OFF, SAFE, FAULT):
             self.foc.reset()
+            if self.ifoc is not None:
+                self.ifoc.reset()
         self.state = state
         self.k_state = 0
 

@@ -77,10 +77,14 @@ class FieldOrientedController:
 
     def step(self, i_alpha: float, i_beta: float, psi_alpha: float, psi_beta: float,
              w_m: float, w_m_ref: float, psi_ref: float, u_dc: float,
-             speed_loop: bool) -> tuple[float, float]:
+             speed_loop: bool, orientation: tuple[float, float] | None = None) -> tuple[float, float]:
+        """One sample. The frame is the flux vector's (direct FOC) unless ``orientation``
+        = (cos, sin) of an imposed field angle is given (indirect FOC, ``firmware_model.ifoc``)."""
         cfg = self.cfg
         psi = math.hypot(psi_alpha, psi_beta)
-        if psi > 1e-3:
+        if orientation is not None:
+            c, s = orientation
+        elif psi > 1e-3:
             c, s = psi_alpha / psi, psi_beta / psi
         else:
             c, s = 1.0, 0.0

@@ -46,7 +46,7 @@ def target_config(exp: Experiment, board: BoardProfile | None = None) -> TargetC
         foc=FocConfig(**t["controller"]), estimators=tuple(t["estimators"]),
         estimator_options=t["estimator_options"], feedback=t["feedback"], calibration=cal,
         fluxing_time=t["fluxing_time"], flux_ready=t["flux_ready"],
-        speed_window=t["speed_window"], speed_tau=t["speed_tau"])
+        speed_window=t["speed_window"], speed_tau=t["speed_tau"], orientation=t["orientation"])
 
 
 def calibration_dict(exp: Experiment) -> dict[str, float]:

@@ -178,6 +178,7 @@ SCHEMA: dict[str, Any] = {
     "target": {
         "estimators": (_StrList(), []),
         "feedback": (_Str(), "encoder"),
+        "orientation": (_Str(("direct", "indirect")), "direct"),
         "fluxing_time": (_Num(0.0, 60.0), 0.5),
         "flux_ready": (_Num(0.0, 1.0), 0.9),
         "speed_window": (_Num(0.0, 1.0, lo_open=True), 2e-3),
@@ -221,6 +222,7 @@ SCHEMA: dict[str, Any] = {
     "metrics": {
         "settle": (NONNEG, 0.3),
         "windows": (_Windows(), {}),
+        "transient_band": (POS, 2.0),
     },
     "sweep": {
         "variants": (_Variants(), []),

@@ -88,8 +88,34 @@ def _errors(sig: Mapping[str, np.ndarray], mask: np.ndarray, slots: Iterable[str
     return out
 
 
+def transients(sig: Mapping[str, np.ndarray], slots: Iterable[str], band: float) -> list[dict]:
+    """After each speed-reference change: how long until each estimator's speed error
+    (true - estimated) stays within +-band until the next change (None: it never does)."""
+    if "Ref_Speed" not in sig or "Tru_Speed" not in sig:
+        return []
+    t = sig["t"]
+    ref = np.nan_to_num(sig["Ref_Speed"], nan=-1e9)
+    ch = np.flatnonzero(np.diff(ref) != 0) + 1
+    ends = [*ch[1:], len(t)] if len(ch) else []
+    out = []
+    for a, b in zip(ch, ends, strict=True):
+        row: dict = {"t": float(t[a]), "from": float(ref[a - 1]), "to": float(ref[a])}
+        for name, (w, _) in zip(slots, SLOT_COLUMNS, strict=False):
+            if w not in sig:
+                continue
+            bad = np.flatnonzero(np.abs(sig["Tru_Speed"][a:b] - sig[w][a:b]) > band)
+            if bad.size == 0:
+                row[name] = 0.0
+            elif bad[-1] == b - a - 1:
+                row[name] = None
+            else:
+                row[name] = float(t[a + bad[-1] + 1] - t[a])
+        out.append(row)
+    return out
+
+
 def estimation(sig: Mapping[str, np.ndarray], settle: float, slots: Iterable[str],
-               windows: Mapping[str, Iterable[float]] | None = None) -> dict:
+               windows: Mapping[str, Iterable[float]] | None = None, band: float = 2.0) -> dict:
     """Estimation errors (true minus estimated, the papers' sign) of the telemetry slots.
 
     ``slots`` names the estimators in telemetry slots 1 and 2 (Tel_SpeedEst/FluxEst,
@@ -97,7 +123,8 @@ def estimation(sig: Mapping[str, np.ndarray], settle: float, slots: Iterable[str
     each named window [t0, t1) of the experiment's ``[metrics] windows``.
     """
     slots = tuple(slots)
-    out = {"steady": _errors(sig, steady_mask(sig, settle), slots)}
+    out = {"steady": _errors(sig, steady_mask(sig, settle), slots),
+           "transient_band": band, "transients": transients(sig, slots, band)}
     t = sig["t"]
     for name, (t0, t1) in (windows or {}).items():
         out.setdefault("windows", {})[name] = {"t0": t0, "t1": t1,

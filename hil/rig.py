@@ -180,7 +180,8 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         "real_time_factor": sim_time / wall if wall > 0 else None,
         "speed_tracking": metrics.speed_tracking(sig, settle) if n_done else {},
         "estimation": metrics.estimation(sig, settle, app.telemetry_slots(),
-                                         exp.config["metrics"]["windows"]) if n_done else {},
+                                         exp.config["metrics"]["windows"],
+                                         exp.config["metrics"]["transient_band"]) if n_done else {},
         "bus": metrics.bus_metrics(recorder.frame_ids, sizes, names, sim_time,
                                    codec.nominal_bitrate, codec.data_bitrate),
         "target_timing": metrics.timing(

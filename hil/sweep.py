@@ -47,6 +47,7 @@ def summary_row(label: str, settings: dict[str, Any], run_dir: Path, m: dict[str
     tt = m["target_timing"]
     return {"label": label, "set": settings, "dir": run_dir.name, "window": window or "steady",
             "errors": errors,
+            "transients": est.get("transients", []),
             "speed_tracking_rms": m["speed_tracking"].get("steady", {}).get("rms"),
             "turnaround_us_p50": tt.get("turnaround_us_p50"), "turnaround_us_mean": tt.get("turnaround_us_mean"),
             "estimator_step_us": {k: v["step_us_mean"] for k, v in tt.get("estimators", {}).items()},

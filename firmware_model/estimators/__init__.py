@@ -9,16 +9,20 @@ from __future__ import annotations
 
 from typing import Any
 
+from firmware_model.estimators.adaptive import AdaptiveObserver
 from firmware_model.estimators.base import Estimator, EstimatorFactory
 from firmware_model.estimators.current_model import CurrentModelObserver
 from firmware_model.estimators.eckf import ECKF
 from firmware_model.estimators.ekf5 import EKF5
+from firmware_model.estimators.hgo import HighGainObserver
 from firmware_model.machine_model import MotorModel
 
 ESTIMATORS: dict[str, EstimatorFactory] = {
     "current_model": CurrentModelObserver,
     "eckf": ECKF,
     "ekf5": EKF5,
+    "hgo": HighGainObserver,
+    "adaptive": AdaptiveObserver,
 }
 
 

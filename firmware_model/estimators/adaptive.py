@@ -1,0 +1,74 @@
+"""The speed-adaptive flux observer of Kubota, Matsuse, Nakano (1993): the HGO paper's baseline.
+
+A full-order observer of the inverse-Gamma model (DESIGN.md sec. 3) with the speed treated
+as a parameter, in complex form:
+
+    di^/dt   = -a11 i^ + f1 (a22 - j w^) psi^ + f1 u + g1 (i^ - i)
+    dpsi^/dt =  a21 i^ - (a22 - j w^) psi^ + g2 (i^ - i)
+
+with the observer poles placed at ``k`` times the motor's (Kubota's choice), which gives
+g1 = -(k-1)(a11 + lam), g2 = [(k-1)(a11 + lam) - (k^2-1)(a11 - f1 a21)] / f1, lam = a22 - j w^,
+and the speed from the PI adaptation law of the Lyapunov design,
+
+    w^ = K_p eps + K_i integral(eps),   eps = e_d psi^_q - e_q psi^_d = -Im(conj(psi^) e),
+
+e = i - i^ (electrical speed). Forward Euler at the board's rate. K_p, K_i are tuned by
+trial and error, as in the paper ("to balance ... the harmonics reduction during steady
+state and the fast estimation during transient"); defaults in ``docs/hgo.md``.
+"""
+
+from __future__ import annotations
+
+from firmware_model.machine_model import MotorModel
+
+
+class AdaptiveObserver:
+    name = "adaptive"
+    uses_speed_sensor = False
+
+    def __init__(self, model: MotorModel, T_s: float, *, k: float = 1.2, K_p: float = 20.0,
+                 K_i: float = 2000.0, name: str | None = None) -> None:
+        if not k >= 1.0 or K_p < 0 or K_i < 0:
+            raise ValueError("adaptive: k must be >= 1 and K_p, K_i >= 0")
+        self.T_s = T_s
+        self.k = float(k)
+        self.K_p = float(K_p)
+        self.K_i = float(K_i)
+        if name:
+            self.name = name
+        self.set_model(model)
+        self.reset()
+
+    def set_model(self, model: MotorModel) -> None:
+        self.model = model
+        self.a11, self.a21, self.a22, self.f1, self.p = model.a11, model.a21, model.a22, model.f1, model.p
+        self.c0 = (self.k * self.k - 1.0) * (model.a11 - model.f1 * model.a21)
+
+    def reset(self) -> None:
+        self.i = 0j
+        self.psi = 0j
+        self.w = 0.0          # electrical
+        self.I = 0.0
+        self.w_m_hat = 0.0
+        self.psi_alpha = 0.0
+        self.psi_beta = 0.0
+
+    def step(self, i_alpha: float, i_beta: float, u_alpha: float, u_beta: float,
+             w_m_meas: float, theta_m_meas: float) -> None:
+        i_meas = complex(i_alpha, i_beta)
+        ih, psi, w, T = self.i, self.psi, self.w, self.T_s
+        self.w_m_hat = w / self.p
+        self.psi_alpha, self.psi_beta = psi.real, psi.imag
+        lam = complex(self.a22, -w)
+        km1 = self.k - 1.0
+        g1 = -km1 * (self.a11 + lam)
+        g2 = (km1 * (self.a11 + lam) - self.c0) / self.f1
+        e_obs = ih - i_meas
+        di = -self.a11 * ih + self.f1 * (lam * psi + complex(u_alpha, u_beta)) + g1 * e_obs
+        dpsi = self.a21 * ih - lam * psi + g2 * e_obs
+        e = -e_obs
+        eps = e.real * psi.imag - e.imag * psi.real
+        self.I += T * self.K_i * eps
+        self.w = self.K_p * eps + self.I
+        self.i = ih + T * di
+        self.psi = psi + T * dpsi
