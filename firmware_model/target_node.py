@@ -16,6 +16,7 @@ from array import array
 import can
 
 from dbc.codec import FrameDecodeError, RigCodec
+from dbc.seq import PendingBySeq, seq_ahead
 from firmware_model.app import TargetApplication
 
 NODE_ID = 2   # Param_Node value of the target
@@ -39,6 +40,9 @@ class TargetNode:
         self._enc_pwm, self._enc_tel, self._enc_sts = pwm.encode, tel.encode, sts.encode
         self._id_meas, self._id_ref, self._id_param = (self._meas.frame_id, self._ref.frame_id,
                                                        self._param.frame_id)
+        self._bench_sts = codec["BENCH_Status"]
+        self._id_bench_sts = self._bench_sts.frame_id
+        self.bench_state = 0
         self._pwm_msg = can.Message(arbitration_id=pwm.frame_id, is_extended_id=False,
                                     is_fd=pwm.is_fd, bitrate_switch=pwm.is_fd, dlc=pwm.length)
         self._tel_msg = can.Message(arbitration_id=tel.frame_id, is_extended_id=False,
@@ -46,12 +50,26 @@ class TargetNode:
         self._sts_msg = can.Message(arbitration_id=sts.frame_id, is_extended_id=False,
                                     is_fd=sts.is_fd, bitrate_switch=sts.is_fd, dlc=sts.length)
         self.k = -1                 # unwrapped sample index of the last measurement
+        self.pending = PendingBySeq()   # HIL_Ref / HIL_Param frames waiting for their sample
+        self.done = False           # the bench reported the end of the run (or a fault)
         self.overruns = 0
         self.turnaround_us = 0.0
         self.turnarounds = array("d")   # per-sample turnaround (us), for metrics
         self.bad_frames = 0
         self.seq_errors = 0
         self.samples = 0
+
+    def send_status(self, k: int | None = None) -> None:
+        """A heartbeat now (at start-up, before any measurement, and at the end)."""
+        k = max(self.k if k is None else k, 0)
+        s = self._sts_msg
+        s.timestamp = k * self.T_s
+        s.data = bytearray(self._enc_sts(k & 0xFFFF, k & 0xFFFFFFFF, self.app.state, self.app.fault))
+        self.bus.send(s)
+
+    def stats(self) -> dict:
+        return {"seq_errors": self.seq_errors, "bad_frames": self.bad_frames, "state": self.app.state,
+                "fault": self.app.fault, "samples": self.samples}
 
     def poll(self) -> int:
         """Handle every frame waiting on the bus; return how many were handled."""
@@ -70,14 +88,33 @@ class TargetNode:
             if aid == self._id_meas:
                 self._on_meas(msg)
             elif aid == self._id_ref:
-                _, mode, w_ref, psi_ref, load = self._ref.decode(msg.data)
-                self.app.set_reference(mode, w_ref, psi_ref, load)
+                self._at_seq(self._ref.decode(msg.data))
             elif aid == self._id_param:
-                _, node, pid, value = self._param.decode(msg.data)
-                if node == NODE_ID:
-                    self.app.set_param(pid, value)
+                f = self._param.decode(msg.data)
+                if f[1] == NODE_ID:
+                    self._at_seq(f)
+            elif aid == self._id_bench_sts:
+                state = self._bench_sts.decode(msg.data)[2]
+                if state in (3, 4, 5):      # SAFE, FAULT, DONE
+                    self.done = True
+                    self.bench_state = state
         except FrameDecodeError:
             self.bad_frames += 1
+
+    def _at_seq(self, frame: tuple) -> None:
+        """A reference or parameter frame: now if its sample is the next one (or past), else later."""
+        if seq_ahead(frame[0], self.k + 1) <= 0:
+            self._apply(frame)
+        else:
+            self.pending.add(frame[0], frame)
+
+    def _apply(self, frame: tuple) -> None:
+        if len(frame) == 5:
+            _, mode, w_ref, psi_ref, load = frame
+            self.app.set_reference(mode, w_ref, psi_ref, load)
+        else:
+            _, _node, pid, value = frame
+            self.app.set_param(pid, value)
 
     def _on_meas(self, msg: can.Message) -> None:
         t0 = time.perf_counter_ns()
@@ -89,6 +126,9 @@ class TargetNode:
             if k <= self.k:
                 k += 0x10000
         self.k = k
+        if self.pending.items:
+            for f in self.pending.due(k):
+                self._apply(f)
         app = self.app
         app.step(ia, ib, enc, torque, vdc)
         ts = msg.timestamp + 0.5 * self.T_s

@@ -41,6 +41,24 @@ def _parser() -> argparse.ArgumentParser:
                         "with a cheaper copy; virtual: python-can's stock one)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
+    g = sub.add_parser("rig", help="run an experiment with the nodes as separate processes on a named bus")
+    g.add_argument("experiment", help="experiment TOML file or preset name")
+    g.add_argument("--bus", required=True, help="INTERFACE:CHANNEL, e.g. socketcan:vcan0, hil_uds:rig")
+    g.add_argument("--out", type=Path, default=None, help="run directory (default runs/<name>)")
+    g.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep",
+                   help="lockstep virtual time (default) or paced by the real clock at the board's rate")
+    g.add_argument("--overrun", choices=["queue", "count", "stop"], default="queue",
+                   help="wall clock: late samples run back to back (queue), realign and count (count), "
+                        "or stop after --max-overruns (stop)")
+    g.add_argument("--max-overruns", type=_nonneg_int, default=100)
+    g.add_argument("--trace-format", choices=["blf", "asc", "log"], default="blf")
+    g.add_argument("--signals-format", choices=["npz", "csv", "mat", "parquet"], default="npz")
+    g.add_argument("--seed", type=_nonneg_int, default=None)
+    g.add_argument("--duration", type=_pos_float, default=None)
+    g.add_argument("--no-figures", action="store_true")
+    v = sub.add_parser("vcan", help="bring a SocketCAN vcan interface with CAN FD up or down")
+    v.add_argument("action", choices=["up", "down", "status"])
+    v.add_argument("iface", nargs="?", default="vcan0")
     sub.add_parser("list", help="list the shipped experiment presets")
     d = sub.add_parser("decode", help="print the decoded frames of a trace file")
     d.add_argument("trace", type=Path, help="BLF, ASC, candump .log, or any python-can log file")
@@ -106,6 +124,45 @@ def cmd_run(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_rig(a: argparse.Namespace) -> int:
+    from hil import load_experiment
+    from hil.multiproc import run_rig
+    exp = load_experiment(a.experiment)
+    changes: dict = {}
+    if a.seed is not None:
+        changes["seed"] = a.seed
+    if a.duration is not None:
+        changes["duration"] = a.duration
+        changes["schedule"] = [e for e in exp.to_dict()["schedule"] if e["t"] <= a.duration]
+    if changes:
+        exp = exp.with_changes(**changes)
+    if exp.is_sweep:
+        raise HilError(f"{exp.source}: a sweep runs with hil run, not hil rig")
+    out = a.out or Path("runs") / exp.name
+    res = run_rig(exp, out, a.bus, clock=a.clock, trace_format=a.trace_format,
+                  signals_format=a.signals_format, figures=not a.no_figures, overrun=a.overrun,
+                  max_overruns=a.max_overruns, log=lambda s: print(s, file=sys.stderr))
+    m = res.metrics
+    print(f"{exp.name} on {a.bus} ({a.clock}): {m['samples']} samples, {m['sim_time_s']:.3f} s simulated in "
+          f"{m['wall_time_s']:.2f} s (real-time factor {m['real_time_factor'] or 0:.2f}), ended: {m['ended']}")
+    if "wall_clock" in m:
+        w = m["wall_clock"]
+        print(f"  wall clock: period {w['period_us']:.0f} us, jitter p50 {w['jitter_us_p50']:.1f} us, "
+              f"p99 {w['jitter_us_p99']:.1f} us, max {w['jitter_us_max']:.1f} us, overruns {w['overruns']}")
+    print(f"  exit codes {m['nodes']['exit_codes']}; wrote {res.trace}, {out / 'metrics.json'}")
+    return 0 if m["ended"] == "completed" else 1
+
+
+def cmd_vcan(a: argparse.Namespace) -> int:
+    from hil import vcan
+    st = {"up": vcan.up, "down": vcan.down, "status": vcan.status}[a.action](a.iface)
+    if not st["exists"]:
+        print(f"{a.iface}: absent" + ("" if st.get("socketcan") else " (this kernel has no SocketCAN)"))
+        return 0 if a.action != "status" else 1
+    print(f"{a.iface}: {'up' if st['up'] else 'down'}, mtu {st['mtu']} ({'CAN FD' if st['fd'] else 'classic CAN'})")
+    return 0
+
+
 def cmd_list(a: argparse.Namespace) -> int:
     import tomllib
 
@@ -139,7 +196,8 @@ def _fmt(v: object) -> str:
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "list": cmd_list, "decode": cmd_decode}[a.cmd](a)
+        return {"run": cmd_run, "rig": cmd_rig, "list": cmd_list, "decode": cmd_decode,
+                "vcan": cmd_vcan}[a.cmd](a)
     except (HilError, DbcError) as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
         return 2

@@ -32,7 +32,8 @@ def param_ids(codec: RigCodec) -> dict[str, int]:
 
 class ExperimentManager:
     def __init__(self, bus: can.BusABC, codec: RigCodec, exp: Experiment, T_s: float, *,
-                 ref_period: float = 0.1, ramp_period: float = 1e-3, t0: float = 0.0) -> None:
+                 ref_period: float = 0.1, ramp_period: float = 1e-3, t0: float = 0.0,
+                 auto_start: bool = True) -> None:
         self.bus = bus
         self.T_s = T_s
         self.t0 = t0
@@ -62,12 +63,13 @@ class ExperimentManager:
         self.load = 0.0
         self._ramp: tuple[int, int, float, float] | None = None   # (k0, k1, w0, w1)
         self.state = IDLE
+        self.auto_start = auto_start    # False across processes: start() after the look-ahead
         self.frames_sent = 0
         self.next_event_k = min(self.events) if self.events else math.inf
 
     def tick(self, k: int) -> None:
         """Send what the schedule asks for at sample k."""
-        if self.state == IDLE:
+        if self.state == IDLE and self.auto_start:
             self.state = RUNNING
         changed = k == 0
         t = self.t0 + k * self.T_s
@@ -106,6 +108,11 @@ class ExperimentManager:
             self._send(m)
         if k % self.status_every == 0:
             self.send_status(k)
+
+    def start(self, k: int) -> None:
+        """Say RUNNING (the bench starts on it); ``k``: the last sample already scheduled."""
+        self.state = RUNNING
+        self.send_status(k)
 
     def send_status(self, k: int) -> None:
         m = self._sts_msg

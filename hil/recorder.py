@@ -106,6 +106,9 @@ class TraceRecorder:
         except FrameDecodeError:
             self.undecodable += 1
 
+    def stats(self) -> dict:
+        return {"frames": self.frames, "unknown": self.unknown, "undecodable": self.undecodable}
+
     def close(self) -> None:
         """Drain what is left on the bus and close the trace properly."""
         if self.closed:

@@ -163,9 +163,49 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
             b.shutdown()
         bar.close()
     wall = time.perf_counter() - wall0
-    n_done = k
+    rec = RunRecord(
+        tables=recorder.tables(), frame_ids=dict(recorder.frame_ids), samples=k, planned=n, wall=wall,
+        ended=ended, started=started, turnarounds=np.frombuffer(target.turnarounds, dtype=float),
+        overruns=target.overruns, slots=app.telemetry_slots(),
+        estimator_ns={e.name: np.frombuffer(ts, dtype=float)
+                      for e, ts in zip(app.estimators, app.est_times, strict=True)},
+        nodes={"bench": bench_node.stats(), "target": target.stats(),
+               "recorder": recorder.stats()},
+        bus={"interface": interface, "channel": channel, "process": "one"})
+    res = write_results(out, exp, rec, codec, trace, trace_format, signals_format, figures, dbc_path)
+    if ended == "interrupted":
+        raise KeyboardInterrupt
+    return res
 
-    sig = build_signals(recorder.tables(), T_s, n_done, build.calibration_dict(exp))
+
+@dataclass
+class RunRecord:
+    """What a run leaves for the results, whoever ran it (one process or several)."""
+
+    tables: dict[str, tuple[tuple[str, ...], np.ndarray]]
+    frame_ids: dict[int, int]
+    samples: int
+    planned: int
+    wall: float
+    ended: str
+    started: float
+    turnarounds: np.ndarray
+    overruns: int
+    slots: tuple[str, ...]
+    estimator_ns: dict[str, np.ndarray]
+    nodes: dict[str, Any]
+    bus: dict[str, Any]
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def write_results(out: Path, exp: Experiment, rec: RunRecord, codec: RigCodec, trace: Path,
+                  trace_format: str, signals_format: str = "npz", figures: bool = False,
+                  dbc_path: str | Path = DBC_PATH) -> RunResult:
+    """Signals, metrics.json, run.json (and the figures) of a finished or interrupted run."""
+    board = get_board(exp.board)
+    T_s = board.T_s
+    n_done = rec.samples
+    sig = build_signals(rec.tables, T_s, n_done, build.calibration_dict(exp))
     sig_path = write_signals(out / "signals", sig, signals_format) if n_done else None
     settle = exp.config["metrics"]["settle"]
     sim_time = n_done * T_s
@@ -173,29 +213,19 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
     names = {c.frame_id: c.name for c in codec.by_name.values()}
     m: dict[str, Any] = {
         "experiment": exp.name,
-        "ended": ended,
+        "ended": rec.ended,
         "samples": n_done,
         "sim_time_s": sim_time,
-        "wall_time_s": wall,
-        "real_time_factor": sim_time / wall if wall > 0 else None,
+        "wall_time_s": rec.wall,
+        "real_time_factor": sim_time / rec.wall if rec.wall > 0 else None,
         "speed_tracking": metrics.speed_tracking(sig, settle) if n_done else {},
-        "estimation": metrics.estimation(sig, settle, app.telemetry_slots(),
-                                         exp.config["metrics"]["windows"],
+        "estimation": metrics.estimation(sig, settle, rec.slots, exp.config["metrics"]["windows"],
                                          exp.config["metrics"]["transient_band"]) if n_done else {},
-        "bus": metrics.bus_metrics(recorder.frame_ids, sizes, names, sim_time,
+        "bus": metrics.bus_metrics(rec.frame_ids, sizes, names, sim_time,
                                    codec.nominal_bitrate, codec.data_bitrate),
-        "target_timing": metrics.timing(
-            np.frombuffer(target.turnarounds, dtype=float), T_s, target.overruns,
-            {e.name: np.frombuffer(ts, dtype=float) for e, ts in zip(app.estimators, app.est_times, strict=True)}),
-        "nodes": {
-            "bench": {"pwm_missing": bench_node.pwm_missing_total,
-                      "pwm_out_of_sequence": bench_node.pwm_late_or_stale,
-                      "bad_frames": bench_node.bad_frames, "state": bench_node.state},
-            "target": {"seq_errors": target.seq_errors, "bad_frames": target.bad_frames,
-                       "state": app.state, "samples": target.samples},
-            "recorder": {"frames": recorder.frames, "unknown": recorder.unknown,
-                         "undecodable": recorder.undecodable},
-        },
+        "target_timing": metrics.timing(rec.turnarounds, T_s, rec.overruns, rec.estimator_ns),
+        "nodes": rec.nodes,
+        **rec.extra,
     }
     run = {
         "experiment": exp.to_dict(),
@@ -207,19 +237,18 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         "trace": trace.name,
         "trace_format": trace_format,
         "signals": sig_path.name if sig_path else None,
-        "started": started,
-        "ended": ended,
+        "started": rec.started,
+        "ended": rec.ended,
         "samples_done": n_done,
-        "samples_planned": n,
+        "samples_planned": rec.planned,
         "versions": versions(),
         "command": sys.argv,
-        "bus": {"interface": interface, "channel": channel},
+        "bus": rec.bus,
     }
     if figures and n_done > 1:
         from hil.figures import run_figures
-        run_figures(sig, out, app.telemetry_slots(), exp.name)
+        run_figures(sig, out, rec.slots, exp.name)
     (out / "metrics.json").write_text(json.dumps(m, indent=2, default=float) + "\n")
     (out / "run.json").write_text(json.dumps(run, indent=2, default=str) + "\n")
-    if ended == "interrupted":
-        raise KeyboardInterrupt
     return RunResult(out, trace, sig_path, m, run, sig)
+

@@ -1,8 +1,10 @@
 """The signal table of a run: one row per sample k, one column per decoded signal.
 
 Per-sample frames (``BENCH_Meas``, ``BENCH_Truth``, ``TGT_Pwm``, ``TGT_Telemetry``) land on
-their sample's row (NaN where a frame is absent, e.g. with decimated telemetry); the
-references (``HIL_Ref``) are held from their sample on. Derived physical columns are added:
+the row of their sample, found from their sequence counter (unwrapped), not from their
+timestamp, so that a trace with wall-clock timestamps (a real bus, processes) gives the same
+table; NaN where a frame is absent (e.g. decimated telemetry). The references (``HIL_Ref``)
+are held from the sample their Seq names on. Derived physical columns are added:
 measured phase currents, torque and DC link in SI units (through the firmware's
 calibration), the true flux magnitude, and the reference speed. Written as NPZ (default),
 CSV, MATLAB .mat or Parquet (needs pyarrow, the ``parquet`` extra).
@@ -14,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dbc.seq import unwrap
 from hil.errors import HilError
 
 PER_SAMPLE = ("BENCH_Meas", "BENCH_Truth", "TGT_Pwm", "TGT_Telemetry")
@@ -35,10 +38,12 @@ def build_signals(tables: dict[str, tuple[tuple[str, ...], np.ndarray]], T_s: fl
         if name not in tables:
             continue
         cols, arr = tables[name]
-        idx = sample_index(arr[:, 0], T_s, t0) if len(arr) else np.empty(0, np.int64)
+        idx = unwrap(arr[:, 1]) if len(arr) else np.empty(0, np.int64)   # column 1: the Seq
         ok = (idx >= 0) & (idx < n_samples)
         idx, arr = idx[ok], arr[ok]
         if name in HELD:
+            order = np.argsort(idx, kind="stable")
+            idx, arr = idx[order], arr[order]
             pos = np.searchsorted(idx, k, side="right") - 1
             have = pos >= 0
             for j, c in enumerate(cols[1:], 1):

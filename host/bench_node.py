@@ -14,11 +14,13 @@ from __future__ import annotations
 import can
 
 from dbc.codec import FrameDecodeError, RigCodec
+from dbc.seq import PendingBySeq, seq_ahead
 from host.bench import Bench
 
 NODE_ID = 1   # Param_Node value of the bench
-INIT, READY, RUNNING, SAFE, FAULT = 0, 1, 2, 3, 4
+INIT, READY, RUNNING, SAFE, FAULT, DONE = 0, 1, 2, 3, 4, 5
 FAULT_PWM_TIMEOUT = 1
+FAULT_STOPPED = 2       # stopped by a signal (Ctrl-C, SIGTERM)
 
 
 class BenchNode:
@@ -52,10 +54,14 @@ class BenchNode:
         self.pwm_missing_total = 0
         self.pwm_late_or_stale = 0
         self.bad_frames = 0
+        self.pending = PendingBySeq()   # HIL_Ref / HIL_Param frames waiting for their sample
 
     def sample(self, k: int) -> None:
         """Sensors at t_k -> BENCH_Meas (+ BENCH_Truth, heartbeat)."""
         self.k = k
+        if self.pending.items:
+            for f in self.pending.due(k):
+                self._apply(f)
         if self.state == INIT:
             self.state = RUNNING
         seq = k & 0xFFFF
@@ -94,6 +100,11 @@ class BenchNode:
             enable = 0
         self.bench.advance(d_a, d_b, d_c, enable, brake)
 
+    def stats(self) -> dict:
+        return {"pwm_missing": self.pwm_missing_total, "pwm_out_of_sequence": self.pwm_late_or_stale,
+                "bad_frames": self.bad_frames, "state": self.state, "fault": self.fault,
+                "samples": self.k + 1}
+
     def go_safe(self, fault: int) -> None:
         """Inverter gates off, motor coasts; latched."""
         self.state = SAFE
@@ -119,11 +130,33 @@ class BenchNode:
                 self._next = f
                 self.pwm_seen = True
             elif aid == self._id_ref:
-                _, _mode, _w, _psi, load = self._ref.decode(msg.data)
-                self.bench.set_active_load(load)
+                self._at_seq(self._ref.decode(msg.data))
             elif aid == self._id_param:
-                _, node, pid, value = self._param.decode(msg.data)
-                if node == NODE_ID:
-                    self.bench.set_param(pid, value)
+                f = self._param.decode(msg.data)
+                if f[1] == NODE_ID:
+                    self._at_seq(f)
         except FrameDecodeError:
             self.bad_frames += 1
+
+    def _at_seq(self, frame: tuple) -> None:
+        """A reference or parameter frame: now if its sample is the next one (or past), else later."""
+        if seq_ahead(frame[0], self.k + 1) <= 0:
+            self._apply(frame)
+        else:
+            self.pending.add(frame[0], frame)
+
+    def _apply(self, frame: tuple) -> None:
+        if len(frame) == 5:
+            self.bench.set_active_load(frame[4])
+        else:
+            self.bench.set_param(frame[2], frame[3])
+
+    def send_status(self, state: int | None = None) -> None:
+        """A heartbeat now (e.g. the final one with DONE, or SAFE with the fault code)."""
+        if state is not None:
+            self.state = state
+        k = max(self.k, 0)
+        s = self._sts_msg
+        s.timestamp = self.t0 + k * self.T_s
+        s.data = bytearray(self._enc_sts(k & 0xFFFF, k & 0xFFFFFFFF, self.state, self.fault))
+        self.bus.send(s)

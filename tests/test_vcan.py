@@ -95,3 +95,63 @@ def test_cantools_monitor_shows_the_rig_frames():
         mon.wait(5)
         os.close(master)
     assert b"TGT_Telemetry" in screen and b"Tel_SpeedEst" in screen, screen[-2000:]
+
+
+def test_hil_vcan_up_is_idempotent_and_checks_names():
+    from hil import vcan
+    from hil.errors import HilError
+    st = vcan.up("vcantest0")
+    assert st["exists"] and st["up"] and st["mtu"] == 72
+    assert vcan.up("vcantest0") == st                     # idempotent
+    assert vcan.down("vcantest0")["exists"] is False
+    assert vcan.down("vcantest0")["exists"] is False      # idempotent
+    for bad in ("vcan0; rm -rf /", "-x", "a" * 16, "", "vcan 0"):
+        with pytest.raises(HilError, match="interface name"):
+            vcan.up(bad)
+    r = subprocess.run([sys.executable, "-m", "hil", "vcan", "status", "vcan0"], capture_output=True, text=True)
+    assert r.returncode == 0 and "vcan0: up" in r.stdout
+
+
+def test_rig_on_vcan0_matches_one_process_and_candump_sees_it(tmp_path):
+    """The three nodes as processes on SocketCAN vcan0: identical decoded signals to the
+    one-process run; candump records the same frames as the rig's own logger, and
+    cantools decodes candump's log with the DBC."""
+    from test_multiproc import same_signals, short
+
+    from hil.multiproc import run_rig
+    from hil.rig import run_experiment
+    if shutil.which("candump") is None:
+        pytest.skip("candump (can-utils) not installed")
+    exp = short("hgo_sensored_step", 0.3)
+    one = run_experiment(exp, tmp_path / "one")
+    log = tmp_path / "candump.log"
+    with open(log, "w") as f:
+        dump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=f)
+    try:
+        time.sleep(0.3)
+        multi = run_rig(exp, tmp_path / "multi", "socketcan:vcan0", trace_format="log", log=lambda *a: None)
+        time.sleep(0.5)
+    finally:
+        dump.terminate()
+        dump.wait(5)
+    assert multi.metrics["ended"] == "completed"
+    assert same_signals(multi.signals, one.signals) == []
+    def frames(path):   # ID and payload of each line (candump writes FD flags ##5, python-can ##1)
+        out = []
+        for ln in path.read_text().splitlines():
+            ident, _, rest = ln.split()[2].partition("##")
+            out.append((ident, rest[1:]))
+        return out
+    dumped, ours = frames(log), frames(tmp_path / "multi" / "trace.log")
+    # candump listened before the rig's logger opened its socket: the logger's frames are one
+    # contiguous run of candump's, nothing missing or reordered inside it.
+    i = dumped.index(ours[0])
+    assert dumped[i:i + len(ours)] == ours and len(ours) > 4000
+    r = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC_PATH)],
+                       input=log.read_text(), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.count("BENCH_Meas(") == 1200
+
+
+def test_killed_target_on_vcan0(tmp_path):
+    from test_multiproc import check_killed_target
+    check_killed_target(tmp_path, "socketcan:vcan0")

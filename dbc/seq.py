@@ -1,0 +1,57 @@
+"""Sequence counters: Seq = k mod 65536 on every frame, and frames that take effect at a sample.
+
+``HIL_Ref`` and ``HIL_Param`` take effect at the sample their ``Seq`` names: in one process
+the manager sends them just before that sample's measurement; across processes it sends
+them ahead (a look-ahead window), and the receiver holds them until the sample comes. A
+frame whose sample has already passed (it came late) takes effect at once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+MOD = 1 << 16
+HALF = 1 << 15
+
+
+def seq_ahead(seq: int, k: int) -> int:
+    """How many samples sample ``seq`` (mod 2^16) lies after sample ``k``: in [-32768, 32767]."""
+    d = (seq - k) % MOD
+    return d - MOD if d >= HALF else d
+
+
+class PendingBySeq:
+    """Items that become due at a sample, in arrival order."""
+
+    __slots__ = ("items",)
+
+    def __init__(self) -> None:
+        self.items: list[tuple[int, Any]] = []
+
+    def add(self, seq: int, item: Any) -> None:
+        self.items.append((seq, item))
+
+    def due(self, k: int) -> Iterator[Any]:
+        """Remove and yield, in arrival order, the items due at or before sample ``k``."""
+        if not self.items:
+            return
+        keep, now = [], []
+        for entry in self.items:
+            if seq_ahead(entry[0], k) <= 0:
+                now.append(entry[1])
+            else:
+                keep.append(entry)
+        self.items = keep
+        yield from now
+
+
+def unwrap(seqs: Any) -> Any:
+    """Sample indices from a sequence of 16-bit counters (numpy array in, int64 array out)."""
+    import numpy as np
+    s = np.asarray(seqs, dtype=np.int64)
+    if s.size == 0:
+        return s
+    d = np.diff(s)
+    wraps = np.concatenate([[0], np.cumsum(np.where(d < -HALF, MOD, 0) - np.where(d > HALF, MOD, 0))])
+    return s + wraps

@@ -1,0 +1,179 @@
+"""``hil rig``: the target, the bench and the experiment manager as separate OS processes.
+
+They meet on a named python-can bus (``--bus socketcan:vcan0``, ``--bus hil_uds:NAME`` on
+machines without SocketCAN, or any other python-can interface and channel) and run the
+protocol of :mod:`hil.node`. The supervisor here starts them, forwards Ctrl-C and SIGTERM,
+notices a crashed node (the others notice too, on the bus, and go to their safe states),
+makes sure every process exits (children get SIGTERM if the supervisor dies: no orphans),
+and writes the same run directory as ``hil run`` from what the nodes left.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from dbc.codec import RigCodec
+from firmware_model.boards import get_board
+from hil.errors import HilError
+from hil.experiment import Experiment
+from hil.node import HEARTBEAT_TIMEOUT, START_TIMEOUT
+from hil.recorder import TRACE_FORMATS
+from hil.rig import RunRecord, RunResult, write_results
+
+ROLES = ("manager", "target", "bench")
+IN_PROCESS_ONLY = ("virtual", "hil_virtual")
+
+
+def parse_bus(spec: str) -> tuple[str, str]:
+    """'interface:channel' -> (interface, channel), checked against python-can's interfaces."""
+    if not isinstance(spec, str) or ":" not in spec:
+        raise HilError(f"--bus {spec!r}: expected INTERFACE:CHANNEL, e.g. socketcan:vcan0 or hil_uds:rig")
+    interface, channel = spec.split(":", 1)
+    if interface in IN_PROCESS_ONLY:
+        raise HilError(f"--bus {spec!r}: the {interface} bus does not cross processes; use hil run, "
+                       f"or socketcan:vcan0 / hil_uds:NAME")
+    if interface not in can.interfaces.VALID_INTERFACES:
+        raise HilError(f"--bus {spec!r}: unknown python-can interface {interface!r} (known: "
+                       f"{', '.join(sorted(can.interfaces.VALID_INTERFACES))})")
+    if not channel or any(c.isspace() for c in channel):
+        raise HilError(f"--bus {spec!r}: empty or blank channel")
+    return interface, channel
+
+
+def _pdeathsig() -> None:   # pragma: no cover - runs in the child
+    """Linux: the child gets SIGTERM when the supervisor dies (no orphans)."""
+    with contextlib.suppress(Exception):
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
+
+
+def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "lockstep",
+            trace_format: str = "blf", signals_format: str = "npz", figures: bool = False,
+            overrun: str = "queue", max_overruns: int = 100, log=print) -> RunResult:
+    interface, channel = parse_bus(bus)
+    if clock not in ("lockstep", "wall"):
+        raise HilError(f"--clock {clock!r}: expected lockstep or wall")
+    if trace_format not in TRACE_FORMATS:
+        raise HilError(f"unknown trace format {trace_format!r}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("node-*"):
+        old.unlink()
+    (out / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
+    # Check the bus opens here first, for a clear error instead of three crashed children.
+    try:
+        can.Bus(interface=interface, channel=channel, fd=True).shutdown()
+    except Exception as exc:
+        raise HilError(f"--bus {bus}: cannot open: {exc}") from None
+    args = ["--dir", str(out), "--interface", interface, "--channel", channel, "--clock", clock,
+            "--trace-format", trace_format, "--overrun", overrun, "--max-overruns", str(max_overruns)]
+    procs: dict[str, subprocess.Popen] = {}
+    started, wall0 = time.time(), time.perf_counter()
+    ended = "completed"
+    try:
+        for role in ROLES:
+            procs[role] = subprocess.Popen([sys.executable, "-m", "hil.node", role, *args],
+                                           preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None)
+            time.sleep(0.05)
+        (out / "node-pids.json").write_text(json.dumps({r: p.pid for r, p in procs.items()}) + "\n")
+        first_exit: float | None = None
+        limit = START_TIMEOUT + exp.duration * 1000 + 60     # a generous bound on any run
+        while any(p.poll() is None for p in procs.values()):
+            time.sleep(0.02)
+            codes = {r: p.poll() for r, p in procs.items()}
+            if first_exit is None and any(c not in (None, 0) for c in codes.values()):
+                first_exit = time.monotonic()
+                bad = [r for r, c in codes.items() if c not in (None, 0)]
+                log(f"hil rig: {', '.join(bad)} exited with {[codes[r] for r in bad]}; the others go safe")
+            # The others notice a lost peer within HEARTBEAT_TIMEOUT once running, within
+            # START_TIMEOUT while starting: give them that long to go safe and write their files.
+            grace = 2 * HEARTBEAT_TIMEOUT + 3 if (out / "node-bench.started").exists() else START_TIMEOUT + 3
+            if first_exit is not None and time.monotonic() - first_exit > grace:
+                _terminate(procs)
+            if time.perf_counter() - wall0 > limit:
+                ended = "timeout"
+                _terminate(procs)
+    except KeyboardInterrupt:
+        ended = "interrupted"
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        _wait(procs, 10.0)
+    finally:
+        _terminate(procs)
+    wall = time.perf_counter() - wall0
+    codes = {r: p.returncode for r, p in procs.items()}
+    res = _assemble(out, exp, interface, channel, clock, trace_format, signals_format, figures,
+                    codes, ended, started, wall)
+    if ended == "interrupted":
+        raise KeyboardInterrupt
+    return res
+
+
+def _wait(procs: dict[str, subprocess.Popen], t: float) -> None:
+    end = time.monotonic() + t
+    for p in procs.values():
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.wait(max(0.0, end - time.monotonic()))
+
+
+def _terminate(procs: dict[str, subprocess.Popen]) -> None:
+    for p in procs.values():
+        if p.poll() is None:
+            p.terminate()
+    _wait(procs, 5.0)
+    for p in procs.values():
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
+def _read(out: Path, name: str) -> dict[str, Any]:
+    try:
+        return json.loads((out / f"node-{name}.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: str, trace_format: str,
+              signals_format: str, figures: bool, codes: dict[str, int | None], ended: str,
+              started: float, wall: float) -> RunResult:
+    codec = RigCodec()
+    bench, target, manager = _read(out, "bench"), _read(out, "target"), _read(out, "manager")
+    tables: dict = {}
+    with contextlib.suppress(OSError, ValueError):
+        with np.load(out / "node-manager-tables.npz") as z:
+            for name in z.files:
+                c = codec[name]
+                tables[name] = (("timestamp", *c.signal_names), z[name])
+    try:
+        ta = np.load(out / "node-target-turnaround.npy")
+    except (OSError, ValueError):
+        ta = np.empty(0)
+    est: dict = {}
+    with contextlib.suppress(OSError, ValueError):
+        with np.load(out / "node-target-estimators.npz") as z:
+            est = {n: z[n] for n in z.files}
+    n = round(exp.duration / get_board(exp.board).T_s)
+    done = int(bench.get("samples_done", 0))
+    if ended == "completed" and (any(c != 0 for c in codes.values()) or done < n):
+        ended = "fault"
+    rec = RunRecord(
+        tables=tables, frame_ids={int(k): v for k, v in manager.get("frame_ids", {}).items()},
+        samples=done, planned=n, wall=wall, ended=ended, started=started, turnarounds=ta,
+        overruns=int(target.get("overruns", 0)), slots=tuple(target.get("slots", ())), estimator_ns=est,
+        nodes={"bench": bench, "target": target, "recorder": manager, "exit_codes": codes},
+        bus={"interface": interface, "channel": channel, "process": "separate", "clock": clock},
+        extra={"wall_clock": bench["wall_clock"]} if "wall_clock" in bench else {})
+    trace = out / f"trace{TRACE_FORMATS[trace_format]}"
+    return write_results(out, exp, rec, codec, trace, trace_format, signals_format, figures)
