@@ -229,6 +229,7 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     "BENCH_Truth": ("Tru_Seq", "Tru_Speed", "Tru_Theta", "Tru_Te", "Tru_Load", "Tru_PsiA",
                     "Tru_PsiB", "Tru_IsA", "Tru_IsB", "Tru_UsA", "Tru_UsB"),
     "BENCH_Status": ("BenchSts_Seq", "BenchSts_Sample", "BenchSts_State", "BenchSts_Fault"),
+    "BENCH_Timing": ("BenchTim_Seq", "BenchTim_Jitter", "BenchTim_JitterMax", "BenchTim_Overruns"),
     "TGT_Status": ("TgtSts_Seq", "TgtSts_Sample", "TgtSts_State", "TgtSts_Fault"),
     "HIL_Status": ("HilSts_Seq", "HilSts_Sample", "HilSts_State", "HilSts_Fault"),
 }

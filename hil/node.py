@@ -116,6 +116,7 @@ def run_bench(a: argparse.Namespace) -> int:
             handle(msg)
     (Path(a.dir) / "node-bench.started").touch()      # for the supervisor and the tests
     wall = a.clock == "wall"
+    node.send_timing = wall          # BENCH_Timing with the heartbeat: jitter and overruns on the bus
     deadline = time.perf_counter()
     overruns = 0
     k = 0
@@ -135,8 +136,11 @@ def run_bench(a: argparse.Namespace) -> int:
                 deadline += T_s
                 late = _wait_until(deadline)
                 jitter.append(late)
+                node.jitter_us = late * 1e6
+                node.jitter_max_us = max(node.jitter_max_us, node.jitter_us)
                 if late > T_s:
                     overruns += 1
+                    node.overruns = overruns
                     if a.overrun == "stop" and overruns >= a.max_overruns:
                         node.go_safe(FAULT_STOPPED)
                         code = EXIT_STOPPED

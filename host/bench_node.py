@@ -43,6 +43,13 @@ class BenchNode:
             return can.Message(arbitration_id=c.frame_id, is_extended_id=False, is_fd=c.is_fd,
                                bitrate_switch=c.is_fd, dlc=c.length)
         self._meas_msg, self._tru_msg, self._sts_msg = msg(meas), msg(tru), msg(sts)
+        tim = codec["BENCH_Timing"]
+        self._enc_tim, self._tim_msg = tim.encode, msg(tim)
+        # Real-time statistics (set by a wall-clock pacer; zero in lockstep virtual time).
+        self.jitter_us = 0.0
+        self.jitter_max_us = 0.0
+        self.overruns = 0
+        self.send_timing = False
         self.state = INIT
         self.fault = 0
         self.k = -1
@@ -83,6 +90,11 @@ class BenchNode:
             s.timestamp = t
             s.data = bytearray(self._enc_sts(seq, k & 0xFFFFFFFF, self.state, self.fault))
             send(s)
+            if self.send_timing:
+                m = self._tim_msg
+                m.timestamp = t
+                m.data = bytearray(self._enc_tim(seq, self.jitter_us, self.jitter_max_us, self.overruns))
+                send(m)
 
     def advance(self, k: int) -> None:
         """Integrate the plant over [t_k, t_k+1] with the duties computed at k-1."""

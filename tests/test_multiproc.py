@@ -203,3 +203,6 @@ def test_wall_clock_mode_reports_jitter(tmp_path):
     assert 0 <= w["jitter_us_p50"] <= w["jitter_us_p99"] <= w["jitter_us_max"]
     assert r.metrics["ended"] in ("completed", "fault")
     assert r.metrics["nodes"]["bench"]["clock"] == "wall"
+    codec = RigCodec()
+    tim = [codec["BENCH_Timing"].decode_dict(f.data) for f in read_frames(r.trace) if f.arbitration_id == 0x710]
+    assert tim and tim[-1]["BenchTim_Overruns"] <= w["overruns"]             # on the bus too
