@@ -22,14 +22,6 @@ from hil.multiproc import run_rig
 from hil.rig import run_experiment
 
 
-def short(name: str, duration: float):
-    exp = load_experiment(name)
-    d = exp.to_dict()
-    d["duration"] = duration
-    d["schedule"] = [e for e in d["schedule"] if e["t"] <= duration]
-    return type(exp).from_dict(d)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=2.0)
@@ -37,7 +29,7 @@ def main() -> None:
     a = ap.parse_args()
     rows = []
     for name in ("eckf_sensored_step", "hgo_sensored_step"):
-        exp = short(name, a.duration)
+        exp = load_experiment(name).truncated(a.duration)
         with tempfile.TemporaryDirectory() as tmp:
             one = run_experiment(exp, Path(tmp) / "one").metrics
             lock = run_rig(exp, Path(tmp) / "lock", f"hil_uds:b{uuid.uuid4().hex[:6]}", log=lambda *x: None).metrics

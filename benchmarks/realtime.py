@@ -66,10 +66,7 @@ def main() -> None:
     for name in PRESETS:
         exp = load_experiment(name)
         if a.duration:
-            d = exp.to_dict()
-            d["duration"] = a.duration
-            d["schedule"] = [e for e in d["schedule"] if e["t"] <= a.duration]
-            exp = type(exp).from_dict(d)
+            exp = exp.truncated(a.duration)
         f_s = get_board(exp.board).f_s
         row = {"preset": name, "f_s": f_s, "sim_s": exp.duration}
         row["plain_loop_s"] = min(plain_loop(exp) for _ in range(a.repeat))

@@ -128,14 +128,10 @@ def cmd_rig(a: argparse.Namespace) -> int:
     from hil import load_experiment
     from hil.multiproc import run_rig
     exp = load_experiment(a.experiment)
-    changes: dict = {}
-    if a.seed is not None:
-        changes["seed"] = a.seed
     if a.duration is not None:
-        changes["duration"] = a.duration
-        changes["schedule"] = [e for e in exp.to_dict()["schedule"] if e["t"] <= a.duration]
-    if changes:
-        exp = exp.with_changes(**changes)
+        exp = exp.truncated(a.duration)
+    if a.seed is not None:
+        exp = exp.with_changes(seed=a.seed)
     if exp.is_sweep:
         raise HilError(f"{exp.source}: a sweep runs with hil run, not hil rig")
     out = a.out or Path("runs") / exp.name

@@ -422,6 +422,15 @@ class Experiment:
                 raise ExperimentError(str(exc)) from None
         return out
 
+    def truncated(self, duration: float) -> Experiment:
+        """The same experiment cut at ``duration`` s: later schedule entries and metric windows
+        are dropped (a shorter run of a preset)."""
+        d = self.to_dict()
+        d["duration"] = duration
+        d["schedule"] = [e for e in d["schedule"] if e["t"] <= duration]
+        d["metrics"]["windows"] = {k: w for k, w in d["metrics"]["windows"].items() if w[1] <= duration}
+        return Experiment.from_dict(d, self.source)
+
     def with_changes(self, **changes: Any) -> Experiment:
         """A copy with top-level keys replaced (e.g. ``seed=3``, ``duration=1.0``), revalidated."""
         d = self.to_dict()

@@ -358,14 +358,21 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
     fn = {"bench": run_bench, "target": run_target, "manager": run_manager}[a.role]
-    if os.environ.get("HIL_NODE_PROFILE"):      # a cProfile of each node: RUN_DIR/node-ROLE.prof
-        import cProfile
-        prof = cProfile.Profile()
-        try:
-            return prof.runcall(fn, a)
-        finally:
-            prof.dump_stats(str(Path(a.dir) / f"node-{a.role}.prof"))
-    return fn(a)
+    try:
+        if os.environ.get("HIL_NODE_PROFILE"):      # a cProfile of each node: RUN_DIR/node-ROLE.prof
+            import cProfile
+            prof = cProfile.Profile()
+            try:
+                return prof.runcall(fn, a)
+            finally:
+                prof.dump_stats(str(Path(a.dir) / f"node-{a.role}.prof"))
+        return fn(a)
+    except Exception as exc:     # one line for the user, the traceback in the run directory
+        import traceback
+        (Path(a.dir) / f"node-{a.role}.error").write_text(traceback.format_exc())
+        print(f"hil node {a.role}: error: {type(exc).__name__}: {exc} (see node-{a.role}.error)",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

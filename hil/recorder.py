@@ -92,6 +92,11 @@ class TraceRecorder:
             self.record(msg)
 
     def record(self, msg: can.Message) -> None:
+        if msg.channel is not None:
+            # The writers turn a channel name into a number by its trailing digits ("vcan0" ->
+            # 1); a bus channel such as "t1a2b3" would overflow BLF's field. The trace has one
+            # channel: the writer's own (CAN 1, or the name given for candump logs).
+            msg.channel = None
         self._write(msg)
         self.frames += 1
         aid = msg.arbitration_id

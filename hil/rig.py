@@ -95,14 +95,10 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
                        f"not {interface!r}")
     if trace_format not in TRACE_FORMATS:
         raise HilError(f"unknown trace format {trace_format!r} (expected one of {', '.join(TRACE_FORMATS)})")
-    changes: dict[str, Any] = {}
-    if seed is not None:
-        changes["seed"] = seed
     if duration is not None:   # a shorter run drops the schedule entries after its end
-        changes["duration"] = duration
-        changes["schedule"] = [e for e in exp.to_dict()["schedule"] if e["t"] <= duration]
-    if changes:
-        exp = exp.with_changes(**changes)
+        exp = exp.truncated(duration)
+    if seed is not None:
+        exp = exp.with_changes(seed=seed)
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)

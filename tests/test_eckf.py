@@ -168,9 +168,7 @@ def test_bad_estimator_options_are_reported(tmp_path):
 @pytest.fixture(scope="module")
 def closed_loop(tmp_path_factory):
     """Figs. 3-6 of the paper up to 4 s: sensorless on the ECKF from x0 = 0."""
-    d = load_experiment("eckf_sim_fig3_6").to_dict()
-    d["duration"] = 4.0
-    d["schedule"] = [e for e in d["schedule"] if e["t"] <= 4.0]
+    d = load_experiment("eckf_sim_fig3_6").truncated(4.0).to_dict()
     d["metrics"]["windows"] = {"observable": [2.0, 3.0], "loaded": [3.5, 4.0]}
     d["target"]["estimators"] = ["eckf"]
     return run_experiment(Experiment.from_dict(d), tmp_path_factory.mktemp("eckf"))

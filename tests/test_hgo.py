@@ -115,9 +115,7 @@ def test_adaptive_observer_gains_place_the_poles():
 
 def test_hgo_can_close_the_loop(tmp_path):
     """Beyond the paper: the speed loop closed on the HGO (sensorless) follows 30 -> 40 rad/s."""
-    d = load_experiment("hgo_sensorless").to_dict()
-    d["duration"] = 2.5
-    d["schedule"] = [e for e in d["schedule"] if e["t"] <= 2.5]
+    d = load_experiment("hgo_sensorless").truncated(2.5).to_dict()
     d["metrics"]["windows"] = {"at_40": [2.0, 2.5]}
     r = run_experiment(Experiment.from_dict(d), tmp_path)
     s = r.signals

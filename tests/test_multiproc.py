@@ -27,10 +27,7 @@ TIMING = ("Tel_Turnaround", "Tel_Overruns")    # measured CPU time: the only non
 
 
 def short(name: str, duration: float):
-    d = load_experiment(name).to_dict()
-    d["duration"] = duration
-    d["schedule"] = [e for e in d["schedule"] if e["t"] <= duration]
-    return type(load_experiment(name)).from_dict(d)
+    return load_experiment(name).truncated(duration)
 
 
 def same_signals(a: dict, b: dict) -> list[str]:
@@ -206,3 +203,10 @@ def test_wall_clock_mode_reports_jitter(tmp_path):
     codec = RigCodec()
     tim = [codec["BENCH_Timing"].decode_dict(f.data) for f in read_frames(r.trace) if f.arbitration_id == 0x710]
     assert tim and tim[-1]["BenchTim_Overruns"] <= w["overruns"]             # on the bus too
+
+
+def test_channel_names_ending_in_digits_are_logged(tmp_path):
+    """A bus channel like 't123' must not leak into the trace's channel field (BLF has 16 bits)."""
+    r = run_rig(short("hgo_sensored_step", 0.05), tmp_path, f"hil_uds:t{os.getpid()}123", log=lambda *a: None)
+    assert r.metrics["ended"] == "completed"
+    assert {f.channel for f in read_frames(r.trace)} == {0}     # BLF channel 1, read back as 0

@@ -12,7 +12,7 @@ import pytest
 from dbc.busload import frame_time
 from dbc.codec import RigCodec
 from firmware_model.modulation import duties_to_voltage
-from hil import load_experiment
+from hil import Experiment, load_experiment
 from hil.rig import run_experiment
 from hil.traces import read_frames
 
@@ -115,12 +115,9 @@ def test_bus_load_from_the_frames(eckf_run):
 
 
 def _quiet(exp_name: str, duration: float):
-    exp = load_experiment(exp_name)
-    d = exp.to_dict()
+    d = load_experiment(exp_name).truncated(duration).to_dict()
     d["target"]["report_timing"] = False
-    d["duration"] = duration
-    d["schedule"] = [e for e in d["schedule"] if e["t"] <= duration]
-    return type(exp).from_dict(d)
+    return Experiment.from_dict(d)
 
 
 def test_same_experiment_and_seed_give_the_same_trace(tmp_path):
