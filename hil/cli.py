@@ -41,6 +41,7 @@ def _parser() -> argparse.ArgumentParser:
                         "with a cheaper copy; virtual: python-can's stock one)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
+    r.add_argument("--no-report", action="store_true", help="do not write report.html")
     g = sub.add_parser("rig", help="run an experiment with the nodes as separate processes on a named bus")
     g.add_argument("experiment", help="experiment TOML file or preset name")
     g.add_argument("--bus", required=True, help="INTERFACE:CHANNEL, e.g. socketcan:vcan0, hil_uds:rig")
@@ -56,6 +57,27 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--seed", type=_nonneg_int, default=None)
     g.add_argument("--duration", type=_pos_float, default=None)
     g.add_argument("--no-figures", action="store_true")
+    g.add_argument("--no-report", action="store_true")
+    rp = sub.add_parser("report", help="write RUN_DIR/report.html (a run or a sweep)")
+    rp.add_argument("run_dir", type=Path)
+    cp = sub.add_parser("compare", help="overlay several runs with their metrics side by side")
+    cp.add_argument("run_dirs", type=Path, nargs="+")
+    cp.add_argument("--out", type=Path, default=Path("compare") / "compare.html")
+    pl = sub.add_parser("plot", help="plot decoded signals of any trace; export them")
+    pl.add_argument("trace", type=Path)
+    pl.add_argument("signals", nargs="*", help="signal names (e.g. Tru_Speed Tel_SpeedEst); none: list them")
+    pl.add_argument("--out", type=Path, default=None, help="PNG file (default TRACE.png)")
+    pl.add_argument("--export", type=Path, default=None, help="write all decoded signals: .csv, .parquet, .mf4, "
+                                                              ".npz or .mat")
+    pl.add_argument("--rate", type=_pos_float, default=None, help="sample rate in Hz (default: run.json "
+                                                                  "beside the trace, or the frames' spacing)")
+    pl.add_argument("--dbc", type=Path, default=DBC_PATH)
+    rl = sub.add_parser("replay", help="play a trace back onto a bus")
+    rl.add_argument("trace", type=Path)
+    rl.add_argument("--bus", required=True, help="INTERFACE:CHANNEL")
+    rl.add_argument("--id", dest="names", action="append", default=[], help="only this message; repeatable")
+    rl.add_argument("--speed", type=_pos_float, default=1.0, help="time scale (2: twice as fast)")
+    rl.add_argument("--fast", action="store_true", help="no timing: as fast as the bus takes them")
     v = sub.add_parser("vcan", help="bring a SocketCAN vcan interface with CAN FD up or down")
     v.add_argument("action", choices=["up", "down", "status"])
     v.add_argument("iface", nargs="?", default="vcan0")
@@ -100,9 +122,15 @@ def cmd_run(a: argparse.Namespace) -> int:
         from hil.sweep import run_sweep
         print(f"{exp.name}: sweep of {len(exp.variants())} runs into {out}")
         res = run_sweep(exp, out, progress=False, **kw)
+        if not a.no_report:
+            from hil.report import write_report
+            write_report(out, draw_missing=not a.no_figures)
         print(f"  wrote {out / 'metrics.json'} ({res.summary['wall_time_s']:.1f} s)")
         return 0
     res = run_experiment(exp, out, progress=not a.no_progress and sys.stderr.isatty(), **kw)
+    if not a.no_report:
+        from hil.report import write_report
+        write_report(out, draw_missing=not a.no_figures)
     m = res.metrics
     st = m["speed_tracking"].get("steady", {})
     bus = m["bus"]
@@ -138,6 +166,9 @@ def cmd_rig(a: argparse.Namespace) -> int:
     res = run_rig(exp, out, a.bus, clock=a.clock, trace_format=a.trace_format,
                   signals_format=a.signals_format, figures=not a.no_figures, overrun=a.overrun,
                   max_overruns=a.max_overruns, log=lambda s: print(s, file=sys.stderr))
+    if not a.no_report:
+        from hil.report import write_report
+        write_report(out, draw_missing=not a.no_figures)
     m = res.metrics
     print(f"{exp.name} on {a.bus} ({a.clock}): {m['samples']} samples, {m['sim_time_s']:.3f} s simulated in "
           f"{m['wall_time_s']:.2f} s (real-time factor {m['real_time_factor'] or 0:.2f}), ended: {m['ended']}")
@@ -156,6 +187,47 @@ def cmd_vcan(a: argparse.Namespace) -> int:
         print(f"{a.iface}: absent" + ("" if st.get("socketcan") else " (this kernel has no SocketCAN)"))
         return 0 if a.action != "status" else 1
     print(f"{a.iface}: {'up' if st['up'] else 'down'}, mtu {st['mtu']} ({'CAN FD' if st['fd'] else 'classic CAN'})")
+    return 0
+
+
+def cmd_report(a: argparse.Namespace) -> int:
+    from hil.report import write_report
+    print(f"wrote {write_report(a.run_dir)}")
+    return 0
+
+
+def cmd_compare(a: argparse.Namespace) -> int:
+    from hil.report import write_comparison
+    print(f"wrote {write_comparison(a.run_dirs, a.out)}")
+    return 0
+
+
+def cmd_plot(a: argparse.Namespace) -> int:
+    from hil.traces import trace_signals
+    sig, T_s = trace_signals(a.trace, a.dbc, a.rate)
+    if a.export:
+        from hil.signals import SIGNAL_FORMATS, write_signals
+        fmt = a.export.suffix.lstrip(".").lower()
+        if fmt not in SIGNAL_FORMATS:
+            raise HilError(f"--export {a.export}: unknown format (expected one of {', '.join(SIGNAL_FORMATS)})")
+        print(f"wrote {write_signals(a.export, sig, fmt)} ({len(sig['t'])} samples at {1 / T_s:g} Hz)")
+    if not a.signals:
+        if not a.export:
+            print("signals: " + " ".join(sorted(sig)))
+        return 0
+    unknown = [n for n in a.signals if n not in sig]
+    if unknown:
+        raise HilError(f"unknown signal(s) {', '.join(unknown)}; the trace has: {' '.join(sorted(sig))}")
+    from hil.figures import signal_figure
+    out = a.out or a.trace.with_suffix(".png")
+    print(f"wrote {signal_figure(sig, a.signals, out, a.trace.name)}")
+    return 0
+
+
+def cmd_replay(a: argparse.Namespace) -> int:
+    from hil.replay import replay
+    n = replay(a.trace, a.bus, a.names, a.speed, a.fast)
+    print(f"replayed {n} frames onto {a.bus}")
     return 0
 
 
@@ -192,8 +264,8 @@ def _fmt(v: object) -> str:
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "rig": cmd_rig, "list": cmd_list, "decode": cmd_decode,
-                "vcan": cmd_vcan}[a.cmd](a)
+        return {"run": cmd_run, "rig": cmd_rig, "list": cmd_list, "decode": cmd_decode, "vcan": cmd_vcan,
+                "report": cmd_report, "compare": cmd_compare, "plot": cmd_plot, "replay": cmd_replay}[a.cmd](a)
     except (HilError, DbcError) as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
         return 2

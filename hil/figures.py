@@ -2,7 +2,8 @@
 
 ``run_figures`` draws, from a run's signal table: speed (reference, true, encoder, the
 estimators) and the speed estimation errors; flux magnitude (true, estimated) and its
-errors; the stator currents; the load torque (true, torque sensor) and T_e. Long runs are
+errors; the stator currents; the load torque (true, torque sensor) and T_e; the duties and
+the target's turnaround time. ``compare_figures`` overlays several runs. Long runs are
 decimated for drawing only (at most ``max_points`` per line).
 """
 
@@ -99,7 +100,70 @@ def run_figures(sig: Mapping[str, np.ndarray], out_dir: str | Path, slots: Seque
     ax.set_xlabel("t (s)")
     ax.legend(fontsize=8)
     save(fig, "torque.png")
+    # Duties and the target's turnaround time.
+    if "Pwm_DutyA" in sig:
+        fig, ax = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+        for c in "ABC":
+            ax[0].plot(t, sig[f"Pwm_Duty{c}"][sl], lw=0.6, label=f"d_{c.lower()}")
+        ax[0].set_ylabel("duty")
+        ax[0].legend(fontsize=8)
+        if "Tel_Turnaround" in sig:
+            ax[1].plot(t, sig["Tel_Turnaround"][sl], lw=0.5, color="0.3")
+            ax[1].axhline(1e6 * float(sig["t"][1] - sig["t"][0]) if len(sig["t"]) > 1 else 0.0,
+                          color="r", lw=0.8, ls="--", label="sample period")
+            ax[1].legend(fontsize=8)
+        ax[1].set_ylabel("turnaround (us)")
+        ax[1].set_xlabel("t (s)")
+        save(fig, "duties.png")
     return paths
+
+
+def compare_figures(runs: Sequence[tuple[str, Mapping[str, np.ndarray], Sequence[str]]],
+                    out_dir: str | Path, max_points: int = 20000) -> list[Path]:
+    """Several runs overlaid: speed, speed error, flux, flux error of each run's first estimator
+    (or the encoder), labelled by run."""
+    plt = _plt()
+    out = Path(out_dir)
+    fig, ax = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    for label, sig, slots in runs:
+        sl, t = _dec(sig, max_points)
+        ax[0].plot(t, sig["Tru_Speed"][sl], lw=1.0, label=f"{label}: true")
+        w, psi = ("Tel_SpeedEst", "Tel_FluxEst") if slots else ("Tel_SpeedMeas", None)
+        name = slots[0] if slots else "encoder"
+        if w in sig:
+            ax[0].plot(t, sig[w][sl], lw=0.8, ls="--", label=f"{label}: {name}")
+            ax[1].plot(t, (sig["Tru_Speed"] - sig[w])[sl], lw=0.8, label=f"{label}: {name}")
+        ax[2].plot(t, sig["Tru_FluxMag"][sl], lw=1.0, label=f"{label}: true")
+        if psi and psi in sig:
+            ax[2].plot(t, sig[psi][sl], lw=0.8, ls="--", label=f"{label}: {name}")
+            ax[3].plot(t, (sig["Tru_FluxMag"] - sig[psi])[sl], lw=0.8, label=f"{label}: {name}")
+    for a, y in zip(ax, ("speed (rad/s)", "speed error (rad/s)", "flux (Wb)", "flux error (Wb)"), strict=True):
+        a.set_ylabel(y)
+        a.legend(fontsize=7)
+    ax[3].set_xlabel("t (s)")
+    fig.tight_layout()
+    p = out / "compare.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return [p]
+
+
+def signal_figure(sig: Mapping[str, np.ndarray], names: Sequence[str], out: str | Path,
+                  title: str = "", max_points: int = 50000) -> Path:
+    """Chosen signals of a decoded trace against the experiment's time, one axis each."""
+    plt = _plt()
+    sl, t = _dec(sig, max_points)
+    fig, ax = plt.subplots(len(names), 1, figsize=(8, 2.2 * len(names) + 0.6), sharex=True, squeeze=False)
+    for a, n in zip(ax[:, 0], names, strict=True):
+        a.plot(t, sig[n][sl], lw=0.8)
+        a.set_ylabel(n, fontsize=8)
+    ax[-1, 0].set_xlabel("t (s)")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    p = Path(out)
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
 
 
 def sweep_figure(rows: Sequence[Mapping], out: str | Path, title: str = "") -> Path | None:

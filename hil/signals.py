@@ -7,7 +7,8 @@ table; NaN where a frame is absent (e.g. decimated telemetry). The references (`
 are held from the sample their Seq names on. Derived physical columns are added:
 measured phase currents, torque and DC link in SI units (through the firmware's
 calibration), the true flux magnitude, and the reference speed. Written as NPZ (default),
-CSV, MATLAB .mat or Parquet (needs pyarrow, the ``parquet`` extra).
+CSV, MATLAB .mat, Parquet (needs pyarrow, the ``parquet`` extra) or MF4 (needs asammdf, the
+``mf4`` extra).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from hil.errors import HilError
 
 PER_SAMPLE = ("BENCH_Meas", "BENCH_Truth", "TGT_Pwm", "TGT_Telemetry")
 HELD = ("HIL_Ref",)
-SIGNAL_FORMATS = ("npz", "csv", "mat", "parquet")
+SIGNAL_FORMATS = ("npz", "csv", "mat", "parquet", "mf4")
 
 
 def sample_index(timestamps: np.ndarray, T_s: float, t0: float = 0.0) -> np.ndarray:
@@ -85,6 +86,16 @@ def write_signals(path: Path, signals: dict[str, np.ndarray], fmt: str = "npz") 
         except ImportError:
             raise HilError("signals format 'parquet' needs pyarrow: pip install '.[parquet]'") from None
         pq.write_table(pa.table(signals), path)
+    elif fmt == "mf4":
+        try:
+            from asammdf import MDF, Signal
+        except ImportError:
+            raise HilError("signals format 'mf4' needs asammdf: pip install '.[mf4]'") from None
+        t = np.asarray(signals["t"], dtype=float)
+        mdf = MDF(version="4.10")
+        mdf.append([Signal(np.asarray(v, dtype=float), t, name=n) for n, v in signals.items() if n != "t"],
+                   comment="sensorless-hil-rig signals")
+        mdf.save(path, overwrite=True)
     else:
         raise HilError(f"unknown signals format {fmt!r} (expected one of {', '.join(SIGNAL_FORMATS)})")
     return path

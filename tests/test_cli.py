@@ -125,7 +125,7 @@ def test_bad_cli_arguments(tmp_path, args, fragment):
 
 
 # -- run ------------------------------------------------------------------------------------
-FIGURES = ["currents.png", "flux.png", "speed.png", "torque.png"]
+FIGURES = ["currents.png", "duties.png", "flux.png", "speed.png", "torque.png", "report.html"]
 
 
 def test_run_writes_the_run_directory(runs):

@@ -152,8 +152,8 @@ def _alive(pid: int) -> bool:
 
 def check_killed_target(tmp_path, bus: str) -> None:
     """Kill the target mid-run: the bench goes to SAFE (gates off) at the first sample whose
-    duties do not come (within 1 sample in lockstep), the manager closes the trace, every
-    process exits, and the trace stays readable."""
+    duties do not come (1 sample after the last duties, in lockstep), the manager closes the
+    trace, every process exits, and the trace stays readable."""
     p, pids = _start_rig(tmp_path, bus)
     os.kill(pids["target"], signal.SIGKILL)
     out, err = p.communicate(timeout=60)
@@ -170,7 +170,10 @@ def check_killed_target(tmp_path, bus: str) -> None:
     last_pwm = max(codec["TGT_Pwm"].decode(f.data)[0] for f in frames if f.arbitration_id == 0x90)
     sts = [codec["BENCH_Status"].decode_dict(f.data) for f in frames if f.arbitration_id == 0x701]
     assert sts[-1]["BenchSts_State"] == 3 and sts[-1]["BenchSts_Fault"] == 1
-    assert (sts[-1]["BenchSts_Sample"] & 0xFFFF) - last_pwm <= 1
+    # SAFE at the first sample whose duties did not come: 1 sample after the last duties the
+    # bench got; the logger may lack that last frame (on hil_uds a killed sender can die between
+    # its datagrams to the bench and to the logger), hence <= 2 against the trace.
+    assert 1 <= (sts[-1]["BenchSts_Sample"] & 0xFFFF) - last_pwm <= 2
 
 
 def test_killed_target_sends_the_bench_to_its_safe_state(tmp_path):
