@@ -1,7 +1,9 @@
 """``hil replay TRACE --bus IF:CH``: play a recorded trace back onto a bus.
 
-python-can's :class:`can.MessageSync` keeps the recorded timing (``--speed`` scales it,
-``--fast`` sends as fast as the bus takes them); ``--id`` limits the replay to some messages,
+The frames keep their recorded spacing, as python-can's player (``python -m can.player``)
+does, with a ``--speed`` scale that the player lacks; ``--fast`` sends them as fast as the bus
+takes them. The trace is read with python-can's readers (any format). ``--id`` limits the
+replay to some messages,
 e.g. the bench's ``BENCH_Meas`` and the manager's ``HIL_Ref`` to feed recorded measurements to
 a target (a hil node target, or a real ECU) and try another estimator on the same data.
 """
