@@ -5,6 +5,7 @@ on a channel private to the run) and the DBC codec, and the recorder logs every 
 The bench is the time master; one sample k is:
 
     manager.tick(k)    references / parameter changes of sample k      (HIL_Ref, HIL_Param)
+    bench.poll()       ... which the bench takes before sampling (as the target does)
     bench.sample(k)    sensors at t_k                                  (BENCH_Meas, BENCH_Truth)
     target.poll()      the task of sample k: duties for [t_k+1, t_k+2] (TGT_Pwm, TGT_Telemetry)
     bench.advance(k)   plant over [t_k, t_k+1] with the duties of k-1
@@ -142,6 +143,7 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         every = max(1, n // 200)
         for k in range(n):
             tick(k)
+            bpoll()          # references and parameters of sample k reach the bench before it samples
             sample(k)
             tpoll()
             advance(k)

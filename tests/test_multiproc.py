@@ -213,3 +213,19 @@ def test_channel_names_ending_in_digits_are_logged(tmp_path):
     r = run_rig(short("hgo_sensored_step", 0.05), tmp_path, f"hil_uds:t{os.getpid()}123", log=lambda *a: None)
     assert r.metrics["ended"] == "completed"
     assert {f.channel for f in read_frames(r.trace)} == {0}     # BLF channel 1, read back as 0
+
+
+def test_active_load_and_parameter_changes_at_the_same_sample_across_processes(tmp_path):
+    """References and parameter changes take effect at the sample their Seq names on both
+    sides of the bus: an active load step and a motor parameter change give the same signals
+    in one process and across processes."""
+    d = {"name": "seq", "board": "DS1104", "motor": "wang2016", "duration": 0.3,
+         "target": {"fluxing_time": 0.05}, "bench": {"load": "active"},
+         "schedule": [{"t": 0.0, "mode": "RUN", "flux": 0.5578, "speed": 20.0},
+                      {"t": 0.15, "load": 0.4}, {"t": 0.2, "param": {"motor.R_s": 13.0, "est.R_s": 12.0}}]}
+    from hil import Experiment
+    exp = Experiment.from_dict(d)
+    one = run_experiment(exp, tmp_path / "one")
+    multi = run_rig(exp, tmp_path / "multi", f"hil_uds:q{uuid.uuid4().hex[:6]}x", log=lambda *a: None)
+    assert multi.metrics["ended"] == "completed"
+    assert same_signals(multi.signals, one.signals) == []
