@@ -35,6 +35,7 @@ class FrameDecodeError(ValueError):
     """A frame's payload does not fit its message definition (too short, wrong layout)."""
 
 
+_FLOAT32_MAX = 3.4028234663852886e38
 _INT_FMT = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h",
             (32, False): "I", (32, True): "i", (64, False): "Q", (64, True): "q"}
 
@@ -188,6 +189,8 @@ class MessageCodec:
             if not sl.is_float:
                 x = round(min(max(x, sl.raw_min), sl.raw_max)) if math.isfinite(x) else (
                     sl.raw_max if x > 0 else sl.raw_min)
+            elif sl.fmt == "f" and math.isfinite(x) and abs(x) > _FLOAT32_MAX:
+                x = math.copysign(_FLOAT32_MAX, x)     # saturates like the integers
             raw.append(x)
         return self._struct.pack(*raw)
 

@@ -29,7 +29,46 @@ MODE_OFF, MODE_FLUX, MODE_RUN = 0, 1, 2
 
 # Runtime-tunable parameters (DBC value table of Param_Id) that live on the target.
 TARGET_PARAMS = {16: "est.R_s", 17: "est.R_R", 18: "est.L_M", 19: "est.L_sigma",
-                 32: "ctrl.speed_kp", 33: "ctrl.speed_ki"}
+                 32: "ctrl.speed_kp", 33: "ctrl.speed_ki", 48: "ctrl.reset"}
+
+# Fault codes (DBC value table of Tel_Fault / TgtSts_Fault). Protection trips latch FAULT;
+# communication losses (set by the node) latch SAFE; both hold PWM off until ctrl.reset.
+FAULT_OVERCURRENT, FAULT_OVERSPEED, FAULT_DC_UNDERVOLTAGE, FAULT_DC_OVERVOLTAGE = 1, 2, 3, 4
+FAULT_ESTIMATOR_DIVERGED, FAULT_ENCODER = 5, 6
+FAULT_NAMES = {0: "NONE", 1: "OVERCURRENT", 2: "OVERSPEED", 3: "DC_UNDERVOLTAGE",
+               4: "DC_OVERVOLTAGE", 5: "ESTIMATOR_DIVERGED", 6: "ENCODER", 10: "BENCH_LOST",
+               11: "MEAS_TIMEOUT", 12: "MANAGER_LOST", 13: "STOPPED"}
+
+
+@dataclass(frozen=True)
+class ProtectionConfig:
+    """The board's protection: trip thresholds and how long a condition must hold.
+
+    - over-current: any phase current beyond ``i_trip`` (A) in one sample (as a hardware
+      comparator); the default 9 A sits below the +-10 A full scale of the default Hall
+      sensors and ADC (a trip level the sensor cannot see would never fire);
+    - over-speed: the measured or the feedback speed beyond ``w_trip`` (mechanical rad/s)
+      for ``n_trip`` samples;
+    - DC link: below ``u_dc_min`` or above ``u_dc_max`` (V) for ``n_trip`` samples;
+    - estimator divergence: the feedback estimator's innovation (measured minus predicted
+      stator current, A) beyond ``innovation_max`` for ``divergence_time`` s, or a non-finite
+      estimate (at once). Estimators that are not the feedback are watched and counted but
+      do not trip the drive;
+    - encoder plausibility (off when ``encoder_mismatch`` = 0): with the encoder as feedback
+      and an estimator beside it, the two speeds further apart than ``encoder_mismatch``
+      rad/s for ``divergence_time`` s (a lost encoder line reads as a standstill), armed
+      ``encoder_arm_time`` s after the speed loop closed (the estimator has converged).
+    """
+
+    i_trip: float = 9.0
+    w_trip: float = 300.0
+    u_dc_min: float = 0.0
+    u_dc_max: float = math.inf
+    n_trip: int = 10
+    innovation_max: float = 1.0
+    divergence_time: float = 0.02
+    encoder_mismatch: float = 0.0
+    encoder_arm_time: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -59,6 +98,7 @@ class TargetConfig:
     speed_window: float = 2e-3     # s, encoder difference window
     speed_tau: float = 2e-3        # s, encoder speed low-pass
     orientation: str = "direct"    # "direct": the flux estimate's angle; "indirect": slip angle (IFOC)
+    protection: ProtectionConfig = field(default_factory=ProtectionConfig)
 
 
 class TargetApplication:
@@ -114,7 +154,15 @@ class TargetApplication:
         self.u_dc = 0.0
         self.w_m_meas = 0.0
         self.T_meas = 0.0
-
+        pr = self.protection = cfg.protection
+        self.n_div = max(1, round(pr.divergence_time / T_s))
+        self.n_arm = round(pr.encoder_arm_time / T_s)
+        self.k_entered = 0
+        self._n_speed = self._n_udc = self._n_enc = 0
+        self._n_innov = [0] * len(self.estimators)
+        self.divergences = [0] * len(self.estimators)   # times each estimator was seen diverged
+        self.trips: list[tuple[int, int]] = []           # (sample, fault code)
+        self.k = -1                                      # samples stepped - 1
     DETUNABLE = ("R_s", "R_R", "L_M", "L_sigma")
 
     def _make(self, name: str) -> Estimator:
@@ -139,19 +187,22 @@ class TargetApplication:
         name = TARGET_PARAMS.get(param_id)
         if name is None or not math.isfinite(value):
             return False
-        if name.startswith("est."):
+        if name == "ctrl.reset":
+            self.reset_fault()
+        elif name.startswith("est."):
             # The estimator plug-ins' model (detuning at run time). The controller's own
             # flux observer and tuning keep the model compiled at start-up.
-            if not value > 0.0:
-                return False
+            nominal = getattr(self.cfg.model, name[4:])
+            if not 1e-3 * nominal <= value <= 1e3 * nominal:
+                return False     # refused: the estimator's model would not be integrable
             for e in self.estimators:
                 e.set_model(replace(e.model, **{name[4:]: value}))
         elif name == "ctrl.speed_kp":
-            if value < 0.0:
+            if not 0.0 <= value <= 1e6:
                 return False
             self.foc.pi_w.set_gains(value, self.foc.pi_w.k_i)
         elif name == "ctrl.speed_ki":
-            if value < 0.0:
+            if not 0.0 <= value <= 1e9:
                 return False
             self.foc.pi_w.set_gains(self.foc.pi_w.k_p, value)
         return True
@@ -160,6 +211,7 @@ class TargetApplication:
     def step(self, ia_count: int, ib_count: int, enc_count: int, torque_count: int,
              vdc_count: int) -> None:
         """One sample: measurements of t_k in, duties for [t_k+1, t_k+2] out."""
+        self.k += 1
         i_a = ia_count * self._i_k + self._i_0
         i_b = ib_count * self._i_k + self._i_0
         i_alpha = i_a
@@ -189,6 +241,7 @@ class TargetApplication:
         else:
             w_fb, psi_a, psi_b = fb.w_m_hat, fb.psi_alpha, fb.psi_beta
 
+        self._protect(i_a, i_b, u_dc, w_m_meas, w_fb)
         state = self._next_state(psi_a, psi_b)
         if state == FLUXING or state == RUN:
             ifoc = self.ifoc
@@ -208,7 +261,8 @@ class TargetApplication:
             self.d_a = self.d_b = self.d_c = 0.5
             self.enable = 0
             self.u_next = 0j
-        self.brake_cmd = self.load_cmd if self.load_cmd > 0.0 else 0.0
+        self.brake_cmd = (self.load_cmd if self.load_cmd > 0.0 and state not in (SAFE, FAULT)
+                          else 0.0)
 
     def _next_state(self, psi_a: float, psi_b: float) -> int:
         state = self.state
@@ -241,17 +295,85 @@ class TargetApplication:
                 self.ifoc.reset()
         self.state = state
         self.k_state = 0
+        self.k_entered = self.k
+
+    def _protect(self, i_a: float, i_b: float, u_dc: float, w_meas: float, w_fb: float) -> None:
+        """The board's protection of sample k (see :class:`ProtectionConfig`)."""
+        if self.state == FAULT:
+            return
+        pr = self.protection
+        i_trip = pr.i_trip
+        if abs(i_a) > i_trip or abs(i_b) > i_trip or abs(i_a + i_b) > i_trip:
+            self.trip(FAULT_OVERCURRENT)
+            return
+        if abs(w_meas) > pr.w_trip or not abs(w_fb) <= pr.w_trip:
+            self._n_speed += 1
+            if self._n_speed >= pr.n_trip:
+                self.trip(FAULT_OVERSPEED)
+                return
+        else:
+            self._n_speed = 0
+        if u_dc < pr.u_dc_min or u_dc > pr.u_dc_max:
+            self._n_udc += 1
+            if self._n_udc >= pr.n_trip:
+                self.trip(FAULT_DC_UNDERVOLTAGE if u_dc < pr.u_dc_min else FAULT_DC_OVERVOLTAGE)
+                return
+        else:
+            self._n_udc = 0
+        n_div, innov_max, fb = self.n_div, pr.innovation_max, self.fb
+        for j, e in enumerate(self.estimators):
+            innov = getattr(e, "innovation", 0.0)
+            finite = math.isfinite(e.w_m_hat) and math.isfinite(e.psi_alpha) and math.isfinite(e.psi_beta)
+            if innov > innov_max or not finite:
+                n = self._n_innov[j] = self._n_innov[j] + 1
+                if n == n_div or not finite:
+                    self.divergences[j] += 1
+                    if e is fb:
+                        self.trip(FAULT_ESTIMATOR_DIVERGED)
+                        return
+            else:
+                self._n_innov[j] = 0
+        if (pr.encoder_mismatch > 0.0 and fb is None and self.estimators and self.state == RUN
+                and self.k - self.k_entered >= self.n_arm):
+            if abs(w_meas - self.tel1.w_m_hat) > pr.encoder_mismatch:
+                self._n_enc += 1
+                if self._n_enc >= n_div:
+                    self.trip(FAULT_ENCODER)
+            else:
+                self._n_enc = 0
+
+    def trip(self, fault: int) -> None:
+        """A protection trip: PWM off, FAULT latched with its code until ``ctrl.reset``."""
+        self.trips.append((self.k, fault))
+        self.fault = fault
+        self._enter(FAULT)
+        self._off()
 
     def safe_state(self, fault: int) -> None:
         """Go to the safe state (PWM off) with a fault code; latched until reset."""
+        if self.state in (SAFE, FAULT):
+            return
+        self.trips.append((self.k, fault))
         self.fault = fault
         self._enter(SAFE)
+        self._off()
+
+    def _off(self) -> None:
         self.d_a = self.d_b = self.d_c = 0.5
         self.enable = 0
         self.u_next = 0j
+        self.brake_cmd = 0.0
 
     def reset_fault(self) -> None:
+        """The reset command: clear the latched fault and restart from OFF (the estimators from
+        their initial state); a cause that is still there trips again at the next sample."""
+        if self.state not in (SAFE, FAULT):
+            return
         self.fault = 0
+        self._n_speed = self._n_udc = self._n_enc = 0
+        self._n_innov = [0] * len(self.estimators)
+        for e in self.estimators:
+            e.reset()
         self._enter(OFF)
 
     # -- telemetry values -------------------------------------------------------------------

@@ -6,6 +6,14 @@ with ``TGT_Pwm`` (and ``TGT_Telemetry`` every ``telemetry_every`` samples). It m
 own turnaround time (frame received to duties sent, ``time.perf_counter_ns``) and counts an
 overrun when it exceeds the sample period. Frames are stamped in the bench's time: the
 measurement frame's timestamp plus half a period (the duties must be there before t_k+1).
+
+Every frame received goes through the end-to-end checks of :mod:`dbc.e2e` (length, CRC,
+sequence counter); one that fails is discarded and counted. In lockstep the rig calls
+:meth:`TargetNode.tick` once per sample, the board's own sample timer: a measurement that
+has not come by then counts as missing, and ``meas_timeout`` consecutive missing samples
+(or no ``HIL_Status`` from the manager for ``manager_timeout`` samples, once it has been
+seen) latch the safe state: PWM off, a ``TGT_Pwm`` frame with the PWM disabled and the
+heartbeat with the fault code at once.
 """
 
 from __future__ import annotations
@@ -16,16 +24,20 @@ from array import array
 import can
 
 from dbc.codec import FrameDecodeError, RigCodec
+from dbc.e2e import Protector, RxMonitor
 from dbc.seq import PendingBySeq, seq_ahead
-from firmware_model.app import TargetApplication
+from firmware_model.app import FAULT, SAFE, TargetApplication
 
 NODE_ID = 2   # Param_Node value of the target
+FAULT_MEAS_TIMEOUT = 11
+FAULT_MANAGER_LOST = 12
 
 
 class TargetNode:
     def __init__(self, bus: can.BusABC, codec: RigCodec, app: TargetApplication, *,
                  telemetry_every: int = 1, status_every: int | None = None,
-                 report_timing: bool = True) -> None:
+                 report_timing: bool = True, meas_timeout: int = 10,
+                 manager_timeout: int | None = None) -> None:
         self.bus = bus
         self.app = app
         app.clock = time.perf_counter_ns     # per-estimator step times inside the task
@@ -42,6 +54,19 @@ class TargetNode:
                                                        self._param.frame_id)
         self._bench_sts = codec["BENCH_Status"]
         self._id_bench_sts = self._bench_sts.frame_id
+        self._id_hil_sts = codec["HIL_Status"].frame_id
+        self._protect_pwm = Protector(pwm.frame_id, pwm.length).protect
+        meas, ref, par = self._meas, self._ref, self._param
+        self.rx = {c.name: RxMonitor(c.name, c.length, Protector(c.frame_id, c.length),
+                                     timed=c is not meas) for c in (meas, ref, par)}
+        self._rx_meas, self._rx_ref, self._rx_param = (self.rx[meas.name].check, self.rx[ref.name].check,
+                                                       self.rx[par.name].check)
+        self.meas_timeout = meas_timeout
+        self.manager_timeout = manager_timeout or max(1, round(0.1 / app.T_s))
+        self.meas_missing = 0           # consecutive samples without a measurement
+        self.meas_missing_total = 0
+        self.k_manager = -1             # sample at which HIL_Status was last seen
+        self.safe_at: int | None = None
         self.bench_state = 0
         self._pwm_msg = can.Message(arbitration_id=pwm.frame_id, is_extended_id=False,
                                     is_fd=pwm.is_fd, bitrate_switch=pwm.is_fd, dlc=pwm.length)
@@ -56,6 +81,7 @@ class TargetNode:
         self.turnaround_us = 0.0
         self.turnarounds = array("d")   # per-sample turnaround (us), for metrics
         self.bad_frames = 0
+        self.params_refused = 0
         self.seq_errors = 0
         self.samples = 0
 
@@ -68,8 +94,41 @@ class TargetNode:
         self.bus.send(s)
 
     def stats(self) -> dict:
-        return {"seq_errors": self.seq_errors, "bad_frames": self.bad_frames, "state": self.app.state,
-                "fault": self.app.fault, "samples": self.samples}
+        app = self.app
+        return {"seq_errors": self.seq_errors, "bad_frames": self.bad_frames,
+                "params_refused": self.params_refused, "state": app.state,
+                "fault": app.fault, "samples": self.samples, "meas_missing": self.meas_missing_total,
+                "trips": [{"sample": k, "t": k * self.T_s, "fault": f} for k, f in app.trips],
+                "estimator_divergences": {e.name: n for e, n in zip(app.estimators, app.divergences,
+                                                                       strict=True)},
+                "rx": {name: {**m.c.as_dict(), "last_seq": m.last} for name, m in self.rx.items()}}
+
+    def tick(self, k: int) -> None:
+        """The board's sample timer of sample k (lockstep): count a missing measurement, watch
+        the manager's heartbeat, and go safe on a timeout."""
+        if self.k >= k:
+            self.meas_missing = 0
+        else:
+            self.meas_missing += 1
+            self.meas_missing_total += 1
+            if self.meas_missing >= self.meas_timeout:
+                self._go_safe(FAULT_MEAS_TIMEOUT, k)
+        if self.k_manager >= 0 and k - self.k_manager > self.manager_timeout:
+            self._go_safe(FAULT_MANAGER_LOST, k)
+
+    def _go_safe(self, fault: int, k: int) -> None:
+        app = self.app
+        if app.state in (SAFE, FAULT):
+            return
+        app.k = k
+        app.safe_state(fault)
+        self.safe_at = k
+        ts = k * self.T_s + 0.5 * self.T_s
+        m = self._pwm_msg
+        m.timestamp = ts
+        m.data = self._protect_pwm(bytearray(self._enc_pwm(k & 0xFFFF, 0.5, 0.5, 0.5, 0, 0.0, 0)))
+        self.bus.send(m)
+        self.send_status(k)
 
     def poll(self) -> int:
         """Handle every frame waiting on the bus; return how many were handled."""
@@ -86,13 +145,18 @@ class TargetNode:
         aid = msg.arbitration_id
         try:
             if aid == self._id_meas:
-                self._on_meas(msg)
+                if self._rx_meas(msg.data):
+                    self._on_meas(msg)
             elif aid == self._id_ref:
-                self._at_seq(self._ref.decode(msg.data))
+                if self._rx_ref(msg.data):
+                    self._at_seq(self._ref.decode(msg.data))
             elif aid == self._id_param:
-                f = self._param.decode(msg.data)
-                if f[1] == NODE_ID:
-                    self._at_seq(f)
+                if self._rx_param(msg.data):
+                    f = self._param.decode(msg.data)
+                    if f[1] == NODE_ID:
+                        self._at_seq(f)
+            elif aid == self._id_hil_sts:
+                self.k_manager = max(self.k, 0)
             elif aid == self._id_bench_sts:
                 state = self._bench_sts.decode(msg.data)[2]
                 if state in (3, 4, 5):      # SAFE, FAULT, DONE
@@ -109,16 +173,17 @@ class TargetNode:
             self.pending.add(frame[0], frame)
 
     def _apply(self, frame: tuple) -> None:
-        if len(frame) == 5:
-            _, mode, w_ref, psi_ref, load = frame
+        if len(frame) == 6:     # HIL_Ref: seq, mode, speed, flux, load, crc
+            _, mode, w_ref, psi_ref, load, _crc = frame
             self.app.set_reference(mode, w_ref, psi_ref, load)
         else:
-            _, _node, pid, value = frame
-            self.app.set_param(pid, value)
+            _, _node, pid, value, _crc = frame
+            if not self.app.set_param(pid, value):
+                self.params_refused += 1
 
     def _on_meas(self, msg: can.Message) -> None:
         t0 = time.perf_counter_ns()
-        seq, ia, ib, enc, torque, vdc, _bench_state = self._meas.decode(msg.data)
+        seq, ia, ib, enc, torque, vdc, _bench_state, _crc = self._meas.decode(msg.data)
         k = self.k + 1 if self.k >= 0 else seq
         if (k & 0xFFFF) != seq:
             self.seq_errors += 1
@@ -126,6 +191,7 @@ class TargetNode:
             if k <= self.k:
                 k += 0x10000
         self.k = k
+        self.app.k = k - 1          # the application counts its samples from here
         if self.pending.items:
             for f in self.pending.due(k):
                 self._apply(f)
@@ -134,7 +200,8 @@ class TargetNode:
         ts = msg.timestamp + 0.5 * self.T_s
         m = self._pwm_msg
         m.timestamp = ts
-        m.data = bytearray(self._enc_pwm(seq, app.d_a, app.d_b, app.d_c, app.enable, app.brake_cmd))
+        m.data = self._protect_pwm(bytearray(self._enc_pwm(seq, app.d_a, app.d_b, app.d_c, app.enable,
+                                                           app.brake_cmd, 0)))
         self.bus.send(m)
         t1 = time.perf_counter_ns()
         ta = (t1 - t0) * 1e-3

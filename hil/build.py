@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from firmware_model.app import SensorCalibration, TargetConfig
+from firmware_model.app import ProtectionConfig, SensorCalibration, TargetConfig
 from firmware_model.boards import BoardProfile, get_board
 from firmware_model.foc import FocConfig
 from firmware_model.machine_model import MotorModel
@@ -46,7 +46,17 @@ def target_config(exp: Experiment, board: BoardProfile | None = None) -> TargetC
         foc=FocConfig(**t["controller"]), estimators=tuple(t["estimators"]),
         estimator_options=t["estimator_options"], feedback=t["feedback"], calibration=cal,
         fluxing_time=t["fluxing_time"], flux_ready=t["flux_ready"],
-        speed_window=t["speed_window"], speed_tau=t["speed_tau"], orientation=t["orientation"])
+        speed_window=t["speed_window"], speed_tau=t["speed_tau"], orientation=t["orientation"],
+        protection=protection_config(exp))
+
+
+def protection_config(exp: Experiment) -> ProtectionConfig:
+    """The target's protection; the DC-link limits are per unit of the bench's DC link."""
+    p = dict(exp.config["target"]["protection"])
+    u_dc = exp.config["bench"]["u_dc"]
+    p["u_dc_min"] *= u_dc
+    p["u_dc_max"] *= u_dc
+    return ProtectionConfig(**p)
 
 
 def calibration_dict(exp: Experiment) -> dict[str, float]:

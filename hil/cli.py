@@ -5,12 +5,15 @@
     hil decode TRACE [--dbc FILE] [--limit N] [--id NAME]
 
 Errors in the user's input print one message and exit with status 2 (1 for a failed run),
-without a traceback; Ctrl-C exits 130 after the trace and run.json are written.
+without a traceback; Ctrl-C exits 130 after the trace and run.json are written. Every
+argument, output path and optional package is checked before anything is written, so a bad
+command leaves an earlier run directory or export file as it was.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -34,7 +37,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=Path, default=None, help="run directory (default runs/<name>)")
     r.add_argument("--trace-format", choices=["blf", "asc", "log"], default="blf")
     r.add_argument("--signals-format", choices=["npz", "csv", "mat", "parquet"], default="npz")
-    r.add_argument("--seed", type=_nonneg_int, default=None, help="override the experiment's seed")
+    r.add_argument("--seed", type=_seed, default=None, help="override the experiment's seed")
     r.add_argument("--duration", type=_pos_float, default=None, help="override the duration (s)")
     r.add_argument("--bus", choices=["hil_virtual", "virtual"], default="hil_virtual",
                    help="python-can in-process interface (default hil_virtual: the virtual bus "
@@ -54,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--max-overruns", type=_nonneg_int, default=100)
     g.add_argument("--trace-format", choices=["blf", "asc", "log"], default="blf")
     g.add_argument("--signals-format", choices=["npz", "csv", "mat", "parquet"], default="npz")
-    g.add_argument("--seed", type=_nonneg_int, default=None)
+    g.add_argument("--seed", type=_seed, default=None)
     g.add_argument("--duration", type=_pos_float, default=None)
     g.add_argument("--no-figures", action="store_true")
     g.add_argument("--no-report", action="store_true")
@@ -101,6 +104,13 @@ def _nonneg_int(s: str) -> int:
     return v
 
 
+def _seed(s: str) -> int:
+    v = _nonneg_int(s)
+    if v > 2**63 - 1:
+        raise argparse.ArgumentTypeError(f"expected an integer from 0 to 2**63-1, got {s!r}")
+    return v
+
+
 def _pos_float(s: str) -> float:
     try:
         v = float(s)
@@ -111,11 +121,78 @@ def _pos_float(s: str) -> float:
     return v
 
 
+# -- checks of output paths, before anything is written ------------------------------------------------
+def _first_existing(path: Path) -> Path:
+    p = path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_out_dir(out: Path, flag: str = "--out") -> Path:
+    """A directory that can be created or written to (not created here)."""
+    if out.exists() and not out.is_dir():
+        raise HilError(f"{flag} {out}: exists and is not a directory")
+    p = _first_existing(out.absolute())
+    if not p.is_dir():
+        raise HilError(f"{flag} {out}: {p} is not a directory")
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise HilError(f"{flag} {out}: {p} is not writable")
+    return out
+
+
+def check_out_file(path: Path, flag: str, suffixes: dict[str, str] | None = None) -> Path:
+    """A file that can be written (its directory is created when it is written); with
+    ``suffixes`` (extension -> what it is) its extension must be one of them."""
+    if suffixes is not None and path.suffix.lower().lstrip(".") not in suffixes:
+        got = f"unknown extension {path.suffix!r}" if path.suffix else "no extension"
+        raise HilError(f"{flag} {path}: {got} (expected one of {', '.join('.' + k for k in suffixes)})")
+    if path.is_dir():
+        raise HilError(f"{flag} {path}: is a directory")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise HilError(f"{flag} {path}: not writable")
+    p = _first_existing(path.absolute().parent)
+    if not p.is_dir():
+        raise HilError(f"{flag} {path}: {p} is not a directory")
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise HilError(f"{flag} {path}: {p} is not writable")
+    return path
+
+
+def _image_formats() -> dict[str, str]:
+    from matplotlib.backend_bases import FigureCanvasBase
+    return dict(FigureCanvasBase.get_supported_filetypes())
+
+
+def check_run_dir(d: Path) -> Path:
+    if not d.exists():
+        raise HilError(f"{d}: no such run directory")
+    if not d.is_dir():
+        raise HilError(f"{d}: not a directory (expected a run directory of hil run or hil rig)")
+    return d
+
+
+def _check_run_args(a: argparse.Namespace, exp) -> Path:
+    """Checks of hil run / hil rig before the run: the output directory, the signals format
+    and its package, a duration of at least one sample. Returns the run directory."""
+    from firmware_model.boards import get_board
+    from hil.signals import check_format
+    out = a.out or Path("runs") / exp.name
+    check_out_dir(out, "--out" if a.out else "run directory")
+    check_format(a.signals_format, "--signals-format")
+    T_s = get_board(exp.board).T_s
+    duration = a.duration if a.duration is not None else exp.duration
+    if round(duration / T_s) < 1:
+        flag = "--duration" if a.duration is not None else f"{exp.source}: duration"
+        raise HilError(f"{flag} {duration:g}: shorter than one sample of the {exp.board} ({T_s:g} s)")
+    return out
+
+
 def cmd_run(a: argparse.Namespace) -> int:
     from hil import load_experiment
     from hil.rig import run_experiment
     exp = load_experiment(a.experiment)
-    out = a.out or Path("runs") / exp.name
+    out = _check_run_args(a, exp)
     kw = dict(trace_format=a.trace_format, seed=a.seed, signals_format=a.signals_format,
               duration=a.duration, interface=a.bus, figures=not a.no_figures)
     if exp.is_sweep:
@@ -154,7 +231,8 @@ def cmd_run(a: argparse.Namespace) -> int:
 
 def cmd_rig(a: argparse.Namespace) -> int:
     from hil import load_experiment
-    from hil.multiproc import run_rig
+    from hil.multiproc import parse_bus, run_rig
+    parse_bus(a.bus)
     exp = load_experiment(a.experiment)
     if a.duration is not None:
         exp = exp.truncated(a.duration)
@@ -162,7 +240,7 @@ def cmd_rig(a: argparse.Namespace) -> int:
         exp = exp.with_changes(seed=a.seed)
     if exp.is_sweep:
         raise HilError(f"{exp.source}: a sweep runs with hil run, not hil rig")
-    out = a.out or Path("runs") / exp.name
+    out = _check_run_args(a, exp)       # run_rig checks that the bus opens before it writes anything
     res = run_rig(exp, out, a.bus, clock=a.clock, trace_format=a.trace_format,
                   signals_format=a.signals_format, figures=not a.no_figures, overrun=a.overrun,
                   max_overruns=a.max_overruns, log=lambda s: print(s, file=sys.stderr))
@@ -186,40 +264,55 @@ def cmd_vcan(a: argparse.Namespace) -> int:
     if not st["exists"]:
         print(f"{a.iface}: absent" + ("" if st.get("socketcan") else " (this kernel has no SocketCAN)"))
         return 0 if a.action != "status" else 1
+    if not st.get("can", True):
+        print(f"{a.iface}: not a CAN interface (type {st.get('type') or '?'})")
+        return 1
     print(f"{a.iface}: {'up' if st['up'] else 'down'}, mtu {st['mtu']} ({'CAN FD' if st['fd'] else 'classic CAN'})")
     return 0
 
 
 def cmd_report(a: argparse.Namespace) -> int:
     from hil.report import write_report
+    check_run_dir(a.run_dir)
     print(f"wrote {write_report(a.run_dir)}")
     return 0
 
 
 def cmd_compare(a: argparse.Namespace) -> int:
     from hil.report import write_comparison
+    for d in a.run_dirs:
+        check_run_dir(d)
+    check_out_file(a.out, "--out")
     print(f"wrote {write_comparison(a.run_dirs, a.out)}")
     return 0
 
 
 def cmd_plot(a: argparse.Namespace) -> int:
-    from hil.traces import trace_signals
-    sig, T_s = trace_signals(a.trace, a.dbc, a.rate)
+    from hil.traces import check_trace_path, trace_signals
+    check_trace_path(a.trace)
+    # Every output is checked before the trace is read and anything is written.
+    out = None
+    if a.signals:
+        out = check_out_file(a.out or a.trace.with_suffix(".png"), "--out", _image_formats())
     if a.export:
-        from hil.signals import SIGNAL_FORMATS, write_signals
+        from hil.signals import SIGNAL_FORMATS, check_format
+        check_out_file(a.export, "--export", {f: f for f in SIGNAL_FORMATS})
+        check_format(a.export.suffix.lstrip(".").lower(), f"--export {a.export}: format")
+    sig, T_s = trace_signals(a.trace, a.dbc, a.rate)
+    unknown = [n for n in a.signals if n not in sig]
+    if unknown:
+        raise HilError(f"unknown signal(s) {', '.join(unknown)}; the trace has: {' '.join(sorted(sig))}")
+    if a.export:
+        from hil.signals import write_signals
+        a.export.parent.mkdir(parents=True, exist_ok=True)
         fmt = a.export.suffix.lstrip(".").lower()
-        if fmt not in SIGNAL_FORMATS:
-            raise HilError(f"--export {a.export}: unknown format (expected one of {', '.join(SIGNAL_FORMATS)})")
         print(f"wrote {write_signals(a.export, sig, fmt)} ({len(sig['t'])} samples at {1 / T_s:g} Hz)")
     if not a.signals:
         if not a.export:
             print("signals: " + " ".join(sorted(sig)))
         return 0
-    unknown = [n for n in a.signals if n not in sig]
-    if unknown:
-        raise HilError(f"unknown signal(s) {', '.join(unknown)}; the trace has: {' '.join(sorted(sig))}")
     from hil.figures import signal_figure
-    out = a.out or a.trace.with_suffix(".png")
+    out.parent.mkdir(parents=True, exist_ok=True)
     print(f"wrote {signal_figure(sig, a.signals, out, a.trace.name)}")
     return 0
 
@@ -262,18 +355,31 @@ def _fmt(v: object) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    a = _parser().parse_args(argv)
+    parser = _parser()
+    a, extra = parser.parse_known_args(argv)
+    if extra:   # hil plot TRACE --rate 100 Tru_Speed: signal names after an option
+        if a.cmd == "plot" and not any(x.startswith("-") for x in extra):
+            a.signals = [*a.signals, *extra]
+        else:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return {"run": cmd_run, "rig": cmd_rig, "list": cmd_list, "decode": cmd_decode, "vcan": cmd_vcan,
                 "report": cmd_report, "compare": cmd_compare, "plot": cmd_plot, "replay": cmd_replay}[a.cmd](a)
     except (HilError, DbcError) as exc:
-        print(f"hil: error: {exc}", file=sys.stderr)
+        print(f"hil: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("hil: interrupted; the trace and run.json hold every frame sent so far", file=sys.stderr)
+        if a.cmd in ("run", "rig"):
+            print("hil: interrupted; the trace and run.json hold every frame sent so far", file=sys.stderr)
+        else:
+            print("hil: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
         return 0
+    except OSError as exc:   # a path the checks could not foresee (permissions, a full disk, ...)
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"hil: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

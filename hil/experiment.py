@@ -29,8 +29,24 @@ PARAMS = {
     "motor.R_s": "BENCH", "motor.R_R": "BENCH", "motor.L_M": "BENCH", "motor.L_sigma": "BENCH",
     "motor.J": "BENCH", "motor.F": "BENCH", "inverter.u_dc": "BENCH",
     "est.R_s": "TARGET", "est.R_R": "TARGET", "est.L_M": "TARGET", "est.L_sigma": "TARGET",
-    "ctrl.speed_kp": "TARGET", "ctrl.speed_ki": "TARGET",
+    "ctrl.speed_kp": "TARGET", "ctrl.speed_ki": "TARGET", "ctrl.reset": "TARGET",
+    # Sensor faults of the bench (host.bench.SensorFaults).
+    "fault.ia_offset": "BENCH", "fault.ia_gain": "BENCH", "fault.ib_offset": "BENCH",
+    "fault.ib_gain": "BENCH", "fault.ia_drift": "BENCH", "fault.ib_drift": "BENCH",
+    "fault.enc_line_loss": "BENCH", "fault.enc_glitch_rate": "BENCH", "fault.torque_dropout": "BENCH",
 }
+
+
+def _param_rule(name: str) -> tuple[str, Any]:
+    """What a parameter's value must be: (description, predicate)."""
+    if name in ("fault.enc_line_loss", "fault.torque_dropout", "ctrl.reset"):
+        return ("0 or 1" if name != "ctrl.reset" else "1"), (
+            (lambda v: v in (0.0, 1.0)) if name != "ctrl.reset" else (lambda v: v == 1.0))
+    if name in ("fault.ia_offset", "fault.ib_offset", "fault.ia_drift", "fault.ib_drift"):
+        return "a finite number", (lambda v: True)
+    if name.startswith("ctrl.") or name == "fault.enc_glitch_rate":
+        return ">= 0", (lambda v: v >= 0)
+    return "> 0", (lambda v: v > 0)
 
 
 # -- a small schema validator --------------------------------------------------------------
@@ -185,6 +201,19 @@ SCHEMA: dict[str, Any] = {
         "speed_tau": (_Num(0.0, 1.0), 2e-3),
         "report_timing": (_Bool(), True),
         "telemetry_every": (_Num(1, 1_000_000, integer=True), 1),
+        "meas_timeout": (_Num(1, 1_000_000, integer=True), 10),
+        "manager_timeout": (_Num(0.0, 60.0, lo_open=True), 0.1),
+        "protection": {
+            "i_trip": (POS, 9.0),
+            "w_trip": (POS, 300.0),
+            "u_dc_min": (_Num(0.0, 1.0), 0.5),
+            "u_dc_max": (_Num(1.0, 10.0), 1.25),
+            "n_trip": (_Num(1, 1_000_000, integer=True), 10),
+            "innovation_max": (POS, 1.0),
+            "divergence_time": (_Num(0.0, 60.0, lo_open=True), 0.02),
+            "encoder_mismatch": (NONNEG, 0.0),
+            "encoder_arm_time": (_Num(0.0, 3600.0), 0.2),
+        },
         "controller": {
             "alpha_c": (NONNEG, 0.0),
             "alpha_psi": (POS, 30.0),
@@ -241,6 +270,20 @@ SCHEDULE_KEYS: dict[str, Any] = {
     "param": _Table(),
     "note": _Str(),
 }
+
+FAULT_KEYS: dict[str, Any] = {
+    "kind": _Str(("drop", "delay", "duplicate", "reorder", "corrupt", "bus_off", "stop")),
+    "t": _Num(0.0),
+    "frame": _Str(),
+    "node": _Str(("bench", "target", "hil")),
+    "count": _Num(1, 1_000_000_000, integer=True),
+    "duration": _Num(0.0, 3600.0),
+    "rate": _Num(0.0, 1.0, lo_open=True),
+    "delay": _Num(1, 1_000_000, integer=True),
+    "bits": _Num(1, 512, integer=True),
+    "note": _Str(),
+}
+_FRAME_FAULTS = ("drop", "delay", "duplicate", "reorder", "corrupt")
 
 BOARD_DEFAULT_U_DC = {"DS1103": 620.0, "DS1104": 325.0}
 
@@ -340,8 +383,11 @@ class Experiment:
             raise ExperimentError(f"{source}: an experiment must be a table, got {type(data).__name__}")
         data = dict(data)
         sched_raw = data.pop("schedule", [])
-        cfg = _validate(data, {**SCHEMA, "schedule": None}, "", source)
+        faults_raw = data.pop("faults", [])
+        cfg = _validate(data, {**SCHEMA, "schedule": None, "faults": None}, "", source)
         cfg.pop("schedule", None)
+        cfg.pop("faults", None)
+        cfg["faults"] = _validate_faults(faults_raw, cfg, source)
         if cfg["bench"]["u_dc"] is BOARD_DEFAULT:
             cfg["bench"]["u_dc"] = BOARD_DEFAULT_U_DC[cfg["board"]]
         schedule = _validate_schedule(sched_raw, cfg, source)
@@ -381,6 +427,8 @@ class Experiment:
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration (defaults filled in), as recorded in run.json."""
         d = copy.deepcopy(self.config)
+        if not d["faults"]:
+            d.pop("faults")
         d["schedule"] = [{k: v for k, v in e.__dict__.items()
                           if v not in (None, {}, "") and not (k == "ramp" and v == 0.0)}
                          for e in self.schedule]
@@ -428,6 +476,8 @@ class Experiment:
         d = self.to_dict()
         d["duration"] = duration
         d["schedule"] = [e for e in d["schedule"] if e["t"] <= duration]
+        if "faults" in d:
+            d["faults"] = [f for f in d["faults"] if f["t"] <= duration]
         d["metrics"]["windows"] = {k: w for k, w in d["metrics"]["windows"].items() if w[1] <= duration}
         return Experiment.from_dict(d, self.source)
 
@@ -449,6 +499,63 @@ def _set_dotted(d: dict[str, Any], key: str, value: Any) -> None:
         node[int(parts[-1])] = value
     else:
         node[parts[-1]] = value
+
+
+def _validate_faults(raw: Any, cfg: dict[str, Any], src: str) -> list[dict[str, Any]]:
+    """[[faults]]: frame and node faults injected on the wire (hil/faults.py). Frame names are
+    checked against the DBC when the rig starts."""
+    if not isinstance(raw, list):
+        raise ExperimentError(f"{src}: faults: expected an array of tables ([[faults]]), "
+                              f"got {_kind(raw)}")
+    out = []
+    for n, entry in enumerate(raw, 1):
+        where = f"faults #{n}"
+        if not isinstance(entry, dict):
+            raise ExperimentError(f"{src}: [{where}]: expected a table, got {_kind(entry)}")
+        unknown = [k for k in entry if k not in FAULT_KEYS]
+        if unknown:
+            raise ExperimentError(f"{src}: [{where}] {unknown[0]}: unknown key (expected one of: "
+                                  f"{', '.join(FAULT_KEYS)})")
+        for req in ("kind", "t"):
+            if req not in entry:
+                raise ExperimentError(f"{src}: [{where}] {req}: required key is missing")
+        vals: dict[str, Any] = {}
+        for k, v in entry.items():
+            try:
+                vals[k] = FAULT_KEYS[k].check(v)
+            except ValueError as exc:
+                raise ExperimentError(f"{src}: [{where}] {k}: {exc}") from None
+        kind = vals["kind"]
+
+        def bad(key: str, why: str, where: str = where) -> ExperimentError:
+            return ExperimentError(f"{src}: [{where}] {key}: {why}")
+        if vals["t"] > cfg["duration"]:
+            raise bad("t", f"{vals['t']} s is after the end of the experiment (duration {cfg['duration']} s)")
+        if kind in _FRAME_FAULTS:
+            if "frame" not in vals:
+                raise bad("frame", f"a {kind} fault needs the name of the frame it hits")
+            if "node" in vals:
+                raise bad("node", "a frame fault hits the frame's sender (from the DBC): leave node out")
+            if "rate" in vals and vals.get("duration", 0.0) <= 0.0:
+                raise bad("duration", "a fault with a rate needs the window it is active in (duration > 0)")
+            if "rate" in vals and "count" in vals:
+                raise bad("count", "give either count (consecutive frames) or rate (with duration), not both")
+        else:
+            if "node" not in vals:
+                raise bad("node", f"a {kind} fault needs the node (bench, target or hil)")
+            for k in ("frame", "rate", "count"):
+                if k in vals:
+                    raise bad(k, f"not a key of a {kind} fault")
+            if kind == "bus_off" and not vals.get("duration", 0.0) > 0.0:
+                raise bad("duration", "a bus_off fault needs its duration (> 0 s)")
+            if kind == "stop" and "duration" in vals:
+                raise bad("duration", "a stopped node does not come back: leave duration out")
+        if "delay" in vals and kind != "delay":
+            raise bad("delay", f"only a delay fault has a delay, not a {kind} fault")
+        if "bits" in vals and kind != "corrupt":
+            raise bad("bits", f"only a corrupt fault flips bits, not a {kind} fault")
+        out.append(vals)
+    return out
 
 
 def _validate_schedule(raw: Any, cfg: dict[str, Any], src: str) -> list[ScheduleEntry]:
@@ -492,9 +599,9 @@ def _validate_schedule(raw: Any, cfg: dict[str, Any], src: str) -> list[Schedule
                 params[pk] = _Num().check(pv)
             except ValueError as exc:
                 raise ExperimentError(f"{src}: [{where}] param.{pk}: {exc}") from None
-            if not (params[pk] > 0 or (pk.startswith("ctrl.") and params[pk] == 0)):
-                expected = ">= 0" if pk.startswith("ctrl.") else "> 0"
-                raise ExperimentError(f"{src}: [{where}] param.{pk}: expected a number {expected}, got {pv!r}")
+            expected, ok = _param_rule(pk)
+            if not ok(params[pk]):
+                raise ExperimentError(f"{src}: [{where}] param.{pk}: expected {expected}, got {pv!r}")
         vals["param"] = params
         out.append(ScheduleEntry(**vals))
     for n in range(1, len(out)):

@@ -14,6 +14,7 @@ import math
 import can
 
 from dbc.codec import DbcError, RigCodec
+from dbc.e2e import Protector
 from hil.experiment import MODES, PARAMS, Experiment
 
 NODE_IDS = {"BENCH": 1, "TARGET": 2}
@@ -40,6 +41,8 @@ class ExperimentManager:
         self.n_samples = round(exp.duration / T_s)
         self._ref_enc = codec["HIL_Ref"].encode
         self._par_enc = codec["HIL_Param"].encode
+        self._ref_crc = Protector(codec["HIL_Ref"].frame_id, codec["HIL_Ref"].length).protect
+        self._par_crc = Protector(codec["HIL_Param"].frame_id, codec["HIL_Param"].length).protect
         self._sts_enc = codec["HIL_Status"].encode
         ids = param_ids(codec)
 
@@ -92,7 +95,8 @@ class ExperimentManager:
             for name, value in e.param.items():
                 m = self._par_msg
                 m.timestamp = t
-                m.data = bytearray(self._par_enc(seq, NODE_IDS[PARAMS[name]], self._param_ids[name], value))
+                m.data = self._par_crc(bytearray(self._par_enc(seq, NODE_IDS[PARAMS[name]],
+                                                                self._param_ids[name], value, 0)))
                 self._send(m)
         if self._ramp is not None:
             k0, k1, w0, w1 = self._ramp
@@ -104,7 +108,7 @@ class ExperimentManager:
         if changed or k % self.ref_every == 0:
             m = self._ref_msg
             m.timestamp = t
-            m.data = bytearray(self._ref_enc(seq, self.mode, self.speed, self.flux, self.load))
+            m.data = self._ref_crc(bytearray(self._ref_enc(seq, self.mode, self.speed, self.flux, self.load, 0)))
             self._send(m)
         if k % self.status_every == 0:
             self.send_status(k)

@@ -34,20 +34,37 @@ ROLES = ("manager", "target", "bench")
 IN_PROCESS_ONLY = ("virtual", "hil_virtual")
 
 
-def parse_bus(spec: str) -> tuple[str, str]:
-    """'interface:channel' -> (interface, channel), checked against python-can's interfaces."""
+def parse_bus(spec: str, *, in_process_ok: bool = False) -> tuple[str, str]:
+    """'interface:channel' -> (interface, channel), checked against python-can's interfaces
+    (``in_process_ok``: also python-can's in-process ``virtual`` buses, e.g. for a replay)."""
     if not isinstance(spec, str) or ":" not in spec:
         raise HilError(f"--bus {spec!r}: expected INTERFACE:CHANNEL, e.g. socketcan:vcan0 or hil_uds:rig")
     interface, channel = spec.split(":", 1)
-    if interface in IN_PROCESS_ONLY:
+    if not interface.strip():
+        raise HilError(f"--bus {spec!r}: empty interface before ':' (expected INTERFACE:CHANNEL, "
+                       f"e.g. socketcan:vcan0)")
+    if interface in IN_PROCESS_ONLY and not in_process_ok:
         raise HilError(f"--bus {spec!r}: the {interface} bus does not cross processes; use hil run, "
                        f"or socketcan:vcan0 / hil_uds:NAME")
     if interface not in can.interfaces.VALID_INTERFACES:
         raise HilError(f"--bus {spec!r}: unknown python-can interface {interface!r} (known: "
                        f"{', '.join(sorted(can.interfaces.VALID_INTERFACES))})")
     if not channel or any(c.isspace() for c in channel):
-        raise HilError(f"--bus {spec!r}: empty or blank channel")
+        raise HilError(f"--bus {spec!r}: empty or blank channel after ':'")
+    if interface == "socketcan":
+        from hil.vcan import NAME
+        if not NAME.match(channel):
+            raise HilError(f"--bus {spec!r}: {channel!r} is not a network interface name "
+                           f"(a letter, then up to 14 letters, digits, '_' or '-')")
     return interface, channel
+
+
+def check_bus_opens(spec: str, interface: str, channel: str) -> None:
+    """Open and close the bus once: a clear error here instead of three crashed children."""
+    try:
+        can.Bus(interface=interface, channel=channel, fd=True).shutdown()
+    except Exception as exc:  # python-can and its drivers raise many types
+        raise HilError(f"--bus {spec}: cannot open: {' '.join(str(exc).split()) or type(exc).__name__}") from None
 
 
 def _pdeathsig() -> None:   # pragma: no cover - runs in the child
@@ -65,16 +82,14 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
         raise HilError(f"--clock {clock!r}: expected lockstep or wall")
     if trace_format not in TRACE_FORMATS:
         raise HilError(f"unknown trace format {trace_format!r}")
+    # The bus is checked before anything is written: a bad --bus leaves an earlier run in
+    # out_dir as it was.
+    check_bus_opens(bus, interface, channel)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("node-*"):
         old.unlink()
     (out / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
-    # Check the bus opens here first, for a clear error instead of three crashed children.
-    try:
-        can.Bus(interface=interface, channel=channel, fd=True).shutdown()
-    except Exception as exc:
-        raise HilError(f"--bus {bus}: cannot open: {exc}") from None
     args = ["--dir", str(out), "--interface", interface, "--channel", channel, "--clock", clock,
             "--trace-format", trace_format, "--overrun", overrun, "--max-overruns", str(max_overruns)]
     procs: dict[str, subprocess.Popen] = {}

@@ -10,6 +10,7 @@ a target (a hil node target, or a real ECU) and try another estimator on the sam
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 
@@ -18,16 +19,22 @@ import can
 from dbc import DBC_PATH
 from dbc.codec import RigCodec
 from hil.errors import HilError
-from hil.traces import read_frames
+from hil.traces import check_trace_path, read_frames
 
 
 def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed: float = 1.0,
            fast: bool = False, dbc: str | Path = DBC_PATH) -> int:
-    if ":" not in bus_spec:
-        raise HilError(f"--bus {bus_spec!r}: expected INTERFACE:CHANNEL")
-    interface, channel = bus_spec.split(":", 1)
-    if interface not in can.interfaces.VALID_INTERFACES:
-        raise HilError(f"--bus {bus_spec!r}: unknown python-can interface {interface!r}")
+    """Send the frames of ``trace`` onto the bus ``bus_spec`` (INTERFACE:CHANNEL); returns how
+    many were sent. The arguments, the trace file and the bus are checked before the first
+    frame goes out; a trace that turns out corrupt part-way stops the replay with an error
+    that says how many frames were sent."""
+    import math
+
+    from hil.multiproc import parse_bus
+    interface, channel = parse_bus(bus_spec, in_process_ok=True)
+    if not (speed > 0 and math.isfinite(speed)):
+        raise HilError(f"--speed {speed}: expected a positive, finite time scale")
+    check_trace_path(trace)
     wanted = None
     if ids:
         codec = RigCodec(dbc, required={})
@@ -40,13 +47,11 @@ def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed
                     wanted.add(int(n, 16))
                 except ValueError:
                     raise HilError(f"--id {n!r}: neither a message of {dbc} nor a hex ID") from None
-    if not speed > 0:
-        raise HilError(f"--speed {speed}: must be > 0")
     frames = (m for m in read_frames(trace) if wanted is None or m.arbitration_id in wanted)
     try:
         bus = can.Bus(interface=interface, channel=channel, fd=True)
-    except Exception as exc:
-        raise HilError(f"--bus {bus_spec}: cannot open: {exc}") from None
+    except Exception as exc:  # python-can and its drivers raise many types
+        raise HilError(f"--bus {bus_spec}: cannot open: {' '.join(str(exc).split()) or type(exc).__name__}") from None
     n = 0
     try:
         if fast:
@@ -65,8 +70,12 @@ def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed
                     time.sleep(delay)
                 bus.send(m)
                 n += 1
+    except HilError as exc:        # the trace is corrupt after a readable part
+        raise HilError(f"{exc} (replayed {n} frames before it)") from None
+    except can.CanError as exc:
+        raise HilError(f"--bus {bus_spec}: sending frame {n + 1} failed: {' '.join(str(exc).split())}") from None
     finally:
-        if hasattr(bus, "flush_tx_buffer"):
+        with contextlib.suppress(NotImplementedError, can.CanError):   # not every bus has a TX buffer
             bus.flush_tx_buffer()
         bus.shutdown()
     return n

@@ -31,11 +31,16 @@ pre{background:#f7f7f7;padding:.8em;overflow:auto;font-size:.8em}.warn{color:#a4
 
 def _load(run_dir: Path, name: str) -> dict[str, Any]:
     try:
-        return json.loads((run_dir / name).read_text())
+        d = json.loads((run_dir / name).read_text())
     except FileNotFoundError:
         raise HilError(f"{run_dir}: no {name} (is this a run directory of hil run or hil rig?)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise HilError(f"{run_dir / name}: cannot read: {exc}") from None
     except ValueError as exc:
         raise HilError(f"{run_dir / name}: not valid JSON: {exc}") from None
+    if not isinstance(d, dict):
+        raise HilError(f"{run_dir / name}: expected a JSON object, got {type(d).__name__}")
+    return d
 
 
 def _img(path: Path, alt: str) -> str:
@@ -198,6 +203,8 @@ def write_comparison(run_dirs: Sequence[str | Path], out: str | Path) -> Path:
         m, run = _load(d, "metrics.json"), _load(d, "run.json")
         if m.get("sweep"):
             raise HilError(f"{d}: a sweep directory; compare its variant directories instead")
+        if not run.get("signals"):
+            raise HilError(f"{d}: the run has no signals (it ended before its first sample?)")
         sig = read_signals(d / run["signals"])
         slots = [k for k in m.get("estimation", {}).get("steady", {}) if k != "encoder_speed_error"]
         runs.append((d.name, sig, slots))

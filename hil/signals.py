@@ -67,9 +67,47 @@ def build_signals(tables: dict[str, tuple[tuple[str, ...], np.ndarray]], T_s: fl
     return out
 
 
+_NEEDS = {"parquet": ("pyarrow", "parquet"), "mf4": ("asammdf", "mf4")}
+
+
+def check_format(fmt: str, what: str = "signals format") -> str:
+    """``fmt`` if it is a signal-table format that can be written here, else a HilError that
+    says why (unknown, or its optional package is not installed): checked before a run or an
+    export starts, so that nothing is written for a table that cannot be."""
+    if fmt not in SIGNAL_FORMATS:
+        raise HilError(f"{what} {fmt!r}: unknown (expected one of {', '.join(SIGNAL_FORMATS)})")
+    if fmt in _NEEDS:
+        import importlib
+        module, extra = _NEEDS[fmt]
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            raise HilError(f"{what} {fmt!r} needs {module}: pip install '.[{extra}]'") from None
+    return fmt
+
+
 def write_signals(path: Path, signals: dict[str, np.ndarray], fmt: str = "npz") -> Path:
-    """Write the table; returns the file written (``path`` with the format's suffix)."""
-    path = Path(path).with_suffix("." + fmt)
+    """Write the table; returns the file written (``path`` with the format's suffix, or
+    ``path`` itself when its suffix is the format's in another case, e.g. ``x.CSV``).
+
+    The table is written to a temporary file beside it first and renamed over ``path`` only
+    when complete: a failed write leaves an earlier file of that name as it was."""
+    import os
+    path = Path(path)
+    if path.suffix.lower() != "." + fmt:
+        path = path.with_suffix("." + fmt)
+    if fmt not in SIGNAL_FORMATS:
+        raise HilError(f"unknown signals format {fmt!r} (expected one of {', '.join(SIGNAL_FORMATS)})")
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.{fmt}")
+    try:
+        _write(tmp, signals, fmt)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _write(path: Path, signals: dict[str, np.ndarray], fmt: str) -> None:
     if fmt == "npz":
         np.savez(path, **signals)
     elif fmt == "csv":
@@ -96,9 +134,6 @@ def write_signals(path: Path, signals: dict[str, np.ndarray], fmt: str = "npz") 
         mdf.append([Signal(np.asarray(v, dtype=float), t, name=n) for n, v in signals.items() if n != "t"],
                    comment="sensorless-hil-rig signals")
         mdf.save(path, overwrite=True)
-    else:
-        raise HilError(f"unknown signals format {fmt!r} (expected one of {', '.join(SIGNAL_FORMATS)})")
-    return path
 
 
 def read_signals(path: str | Path) -> dict[str, np.ndarray]:

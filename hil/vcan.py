@@ -3,7 +3,8 @@
 ``up`` loads the ``vcan`` module, creates the interface with the CAN FD MTU (72) and sets it
 up; it is idempotent (an interface already up is left alone, an existing one is brought to
 the FD MTU and up). ``down`` deletes it. Commands run through ``sudo -n`` when not root. The
-interface name is checked strictly before it reaches a command line.
+interface name is checked strictly before it reaches a command line, and an existing
+interface that is not a CAN one (``lo``, ``eth0``) is never changed or deleted.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from hil.errors import HilError
 
 NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,14}$")   # Linux IFNAMSIZ 16 incl. the NUL
 CANFD_MTU = 72
+ARPHRD_CAN = "280"                                     # /sys/class/net/IFACE/type of a CAN interface
 
 
 def check_name(iface: str) -> str:
@@ -39,7 +41,13 @@ def status(iface: str = "vcan0") -> dict:
     flags = int(read("flags") or "0", 16)
     return {"iface": iface, "exists": True, "up": bool(flags & 1), "mtu": int(read("mtu") or 0),
             "fd": int(read("mtu") or 0) >= CANFD_MTU, "type": read("type"),
-            "socketcan": True}
+            "can": read("type") == ARPHRD_CAN, "socketcan": True}
+
+
+def _must_be_can(st: dict, action: str) -> None:
+    if st["exists"] and not st["can"]:
+        raise HilError(f"{st['iface']}: exists and is not a CAN interface (type {st['type'] or '?'}); "
+                       f"not {action} it")
 
 
 def _run(cmd: list[str]) -> subprocess.CompletedProcess:
@@ -67,6 +75,7 @@ def _must(cmd: list[str], what: str) -> None:
 def up(iface: str = "vcan0") -> dict:
     check_name(iface)
     st = status(iface)
+    _must_be_can(st, "changing")
     if st["exists"] and st["up"] and st["fd"]:
         return st
     if not st["exists"]:
@@ -84,6 +93,8 @@ def up(iface: str = "vcan0") -> dict:
 
 def down(iface: str = "vcan0") -> dict:
     check_name(iface)
-    if status(iface)["exists"]:
+    st = status(iface)
+    _must_be_can(st, "deleting")
+    if st["exists"]:
         _must(["ip", "link", "delete", iface], f"deleting {iface}")
     return status(iface)

@@ -6,7 +6,12 @@ Sample k: ``sample(k)`` reads the sensors at t_k = k T_s and sends ``BENCH_Meas`
 board: the duties computed from the samples of k are applied from t_k+1). A ``TGT_Pwm``
 frame that has not arrived in time leaves the last duties in force; after
 ``pwm_timeout`` consecutive missing samples the bench switches the inverter gates off
-(the motor coasts) and reports the SAFE state.
+(the motor coasts), reports the SAFE state and sends its heartbeat with the fault code
+at once.
+
+Every frame received goes through the end-to-end checks of :mod:`dbc.e2e` (length, CRC,
+sequence counter): a frame that fails is discarded and counted. A ``TGT_Pwm`` frame that
+passes but comes after the period it was for is counted as late and not used.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from __future__ import annotations
 import can
 
 from dbc.codec import FrameDecodeError, RigCodec
+from dbc.e2e import Protector, RxMonitor
 from dbc.seq import PendingBySeq, seq_ahead
 from host.bench import Bench
 
@@ -21,6 +27,7 @@ NODE_ID = 1   # Param_Node value of the bench
 INIT, READY, RUNNING, SAFE, FAULT, DONE = 0, 1, 2, 3, 4, 5
 FAULT_PWM_TIMEOUT = 1
 FAULT_STOPPED = 2       # stopped by a signal (Ctrl-C, SIGTERM)
+FAULT_TARGET_LOST = 3   # the target's heartbeat is gone (across processes)
 
 
 class BenchNode:
@@ -43,6 +50,12 @@ class BenchNode:
             return can.Message(arbitration_id=c.frame_id, is_extended_id=False, is_fd=c.is_fd,
                                bitrate_switch=c.is_fd, dlc=c.length)
         self._meas_msg, self._tru_msg, self._sts_msg = msg(meas), msg(tru), msg(sts)
+        self._protect_meas = Protector(meas.frame_id, meas.length).protect
+        pwm, ref, par = self._pwm, self._ref, self._param
+        self.rx = {c.name: RxMonitor(c.name, c.length, Protector(c.frame_id, c.length),
+                                     timed=c is not pwm) for c in (pwm, ref, par)}
+        self._rx_pwm, self._rx_ref, self._rx_param = (self.rx[pwm.name].check, self.rx[ref.name].check,
+                                                      self.rx[par.name].check)
         tim = codec["BENCH_Timing"]
         self._enc_tim, self._tim_msg = tim.encode, msg(tim)
         # Real-time statistics (set by a wall-clock pacer; zero in lockstep virtual time).
@@ -53,14 +66,16 @@ class BenchNode:
         self.state = INIT
         self.fault = 0
         self.k = -1
-        # Duties: the last received frame (seq, d_a, d_b, d_c, enable, brake) and the active ones.
-        self._next: tuple = (-1, 0.5, 0.5, 0.5, 0, 0.0)
+        # Duties: the last received frame (seq, d_a, d_b, d_c, enable, brake, crc) and the active ones.
+        self._next: tuple = (-1, 0.5, 0.5, 0.5, 0, 0.0, 0)
         self._active: tuple = self._next
         self.pwm_seen = False
         self.pwm_missing = 0        # consecutive
         self.pwm_missing_total = 0
-        self.pwm_late_or_stale = 0
+        self.pwm_late = 0           # in sequence but after the period it was for
         self.bad_frames = 0
+        self.params_refused = 0     # HIL_Param frames for the bench with an unknown ID or bad value
+        self.safe_at: int | None = None     # sample of the SAFE transition
         self.pending = PendingBySeq()   # HIL_Ref / HIL_Param frames waiting for their sample
 
     def sample(self, k: int) -> None:
@@ -77,7 +92,7 @@ class BenchNode:
         ia, ib, enc, torque, vdc = b.sample()
         m = self._meas_msg
         m.timestamp = t
-        m.data = bytearray(self._enc_meas(seq, ia, ib, enc, torque, vdc, self.state))
+        m.data = self._protect_meas(bytearray(self._enc_meas(seq, ia, ib, enc, torque, vdc, self.state, 0)))
         send = self.bus.send
         send(m)
         if k % self.truth_every == 0:
@@ -107,20 +122,27 @@ class BenchNode:
             self.pwm_missing_total += 1
             if self.pwm_missing >= self.pwm_timeout and self.state != SAFE:
                 self.go_safe(FAULT_PWM_TIMEOUT)
-        _, d_a, d_b, d_c, enable, brake = self._active
+        _, d_a, d_b, d_c, enable, brake, _crc = self._active
         if self.state == SAFE:
             enable = 0
         self.bench.advance(d_a, d_b, d_c, enable, brake)
 
     def stats(self) -> dict:
-        return {"pwm_missing": self.pwm_missing_total, "pwm_out_of_sequence": self.pwm_late_or_stale,
-                "bad_frames": self.bad_frames, "state": self.state, "fault": self.fault,
-                "samples": self.k + 1}
+        return {"pwm_missing": self.pwm_missing_total, "pwm_late": self.pwm_late,
+                "bad_frames": self.bad_frames, "params_refused": self.params_refused,
+                "state": self.state, "fault": self.fault,
+                "safe_at_sample": self.safe_at, "samples": self.k + 1,
+                "rx": {name: {**m.c.as_dict(), "last_seq": m.last} for name, m in self.rx.items()}}
 
-    def go_safe(self, fault: int) -> None:
-        """Inverter gates off, motor coasts; latched."""
+    def go_safe(self, fault: int, announce: bool = True) -> None:
+        """Inverter gates off, motor coasts; latched. The heartbeat says so at once."""
+        if self.state == SAFE:
+            return
         self.state = SAFE
         self.fault = fault
+        self.safe_at = self.k
+        if announce:
+            self.send_status()
 
     def poll(self) -> int:
         n = 0
@@ -136,17 +158,23 @@ class BenchNode:
         aid = msg.arbitration_id
         try:
             if aid == self._id_pwm:
-                f = self._pwm.decode(msg.data)
-                if self.pwm_seen and f[0] != ((self._next[0] + 1) & 0xFFFF):
-                    self.pwm_late_or_stale += 1
+                data = msg.data
+                if not self._rx_pwm(data):
+                    return
+                f = self._pwm.decode(data)
+                if self.k >= 0 and seq_ahead(f[0], self.k) < 0:
+                    self.pwm_late += 1      # its period has begun without it
+                    return
                 self._next = f
                 self.pwm_seen = True
             elif aid == self._id_ref:
-                self._at_seq(self._ref.decode(msg.data))
+                if self._rx_ref(msg.data):
+                    self._at_seq(self._ref.decode(msg.data))
             elif aid == self._id_param:
-                f = self._param.decode(msg.data)
-                if f[1] == NODE_ID:
-                    self._at_seq(f)
+                if self._rx_param(msg.data):
+                    f = self._param.decode(msg.data)
+                    if f[1] == NODE_ID:
+                        self._at_seq(f)
         except FrameDecodeError:
             self.bad_frames += 1
 
@@ -158,10 +186,11 @@ class BenchNode:
             self.pending.add(frame[0], frame)
 
     def _apply(self, frame: tuple) -> None:
-        if len(frame) == 5:
+        if len(frame) == 6:     # HIL_Ref: seq, mode, speed, flux, load, crc
             self.bench.set_active_load(frame[4])
-        else:
-            self.bench.set_param(frame[2], frame[3])
+        else:                   # HIL_Param: seq, node, id, value, crc
+            if not self.bench.set_param(frame[2], frame[3]):
+                self.params_refused += 1
 
     def send_status(self, state: int | None = None) -> None:
         """A heartbeat now (e.g. the final one with DONE, or SAFE with the fault code)."""

@@ -81,9 +81,64 @@ def test_golden_vectors_against_cantools(codec, name):
 def test_fixed_golden_vector():
     """A hand-checked payload: BENCH_Meas, little-endian, byte-aligned."""
     c = RigCodec()["BENCH_Meas"]
-    data = c.encode(0x1234, -2, 3, 0x01020304, -32768, 32767, 2)
-    assert data.hex() == "3412" "feff" "0300" "04030201" "0080" "ff7f" "02" "00"
+    data = c.encode(0x1234, -2, 3, 0x01020304, -32768, 32767, 2, 0xAB)
+    assert data.hex() == "3412" "feff" "0300" "04030201" "0080" "ff7f" "02" "ab"
     assert len(data) == 16
+
+
+def test_crc8_sae_j1850_check_value_and_data_id():
+    """CRC-8 SAE J1850: the catalogue's check value 0x4B for "123456789"; the frame ID is
+    part of the CRC (a frame under another ID fails)."""
+    from dbc.e2e import Protector, crc8, frame_crc
+    assert crc8(b"123456789") == 0x4B
+    assert crc8(b"") == 0x00            # init 0xFF, xorout 0xFF
+    payload = bytes(range(15))
+    assert frame_crc(0x80, payload) == crc8(bytes([0x80, 0x00]) + payload)
+    assert frame_crc(0x80, payload) != frame_crc(0x90, payload)
+    p = Protector(0x80, 16)
+    buf = p.protect(bytearray(payload) + b"\0")
+    assert p.ok(buf) and buf[15] == frame_crc(0x80, payload)
+    assert not Protector(0x90, 16).ok(buf)
+
+
+def test_crc_detects_every_single_and_double_bit_error():
+    """CRC-8 with the primitive polynomial x^8+x^4+x^3+x^2+1 (0x1D, period 255) detects every
+    1- and 2-bit error in a 16-byte frame (2-bit errors: because the period exceeds the 144
+    bits of data ID and payload)."""
+    from dbc.e2e import Protector
+    p = Protector(0x80, 16)
+    good = p.protect(bytearray(b"\x12\x34" + bytes(range(3, 17))))
+    bits = 16 * 8
+    for i in range(bits):
+        bad = bytearray(good)
+        bad[i // 8] ^= 1 << (i % 8)
+        assert not p.ok(bad), i
+        for j in range(i + 1, bits, 7):
+            bad2 = bytearray(bad)
+            bad2[j // 8] ^= 1 << (j % 8)
+            assert not p.ok(bad2), (i, j)
+
+
+def test_rx_monitor_classifies_sequences():
+    from dbc.e2e import Protector, RxMonitor
+    p = Protector(0x90, 12)
+
+    def frame(seq: int, tag: int = 0) -> bytearray:
+        return p.protect(bytearray([seq & 0xFF, seq >> 8, tag] + [0] * 9))
+    m = RxMonitor("TGT_Pwm", 12, p)
+    got = [m.check(frame(s)) for s in (65533, 65534, 65535, 0, 3, 3, 2, 4)]
+    assert got == [True, True, True, True, True, False, False, True]   # wrap is in order
+    c = m.c
+    assert (c.gaps, c.lost, c.repeated, c.stale) == (1, 2, 1, 1)
+    bad = frame(5)
+    bad[4] ^= 0x10
+    assert not m.check(bad) and m.c.crc_errors == 1
+    assert not m.check(frame(5)[:8]) and m.c.length_errors == 1
+    # Timed frames (references): forward jumps are no loss; same Seq with new content is fine.
+    t = RxMonitor("HIL_Param", 12, p, timed=True)
+    got = [t.check(frame(s, tag)) for s, tag in ((10, 1), (10, 2), (10, 2), (500, 0), (400, 0))]
+    assert got == [True, True, False, True, False]
+    assert (t.c.lost, t.c.repeated, t.c.stale) == (0, 1, 1)
 
 
 def test_encode_saturates_out_of_range(codec):

@@ -171,9 +171,11 @@ def check_killed_target(tmp_path, bus: str) -> None:
     sts = [codec["BENCH_Status"].decode_dict(f.data) for f in frames if f.arbitration_id == 0x701]
     assert sts[-1]["BenchSts_State"] == 3 and sts[-1]["BenchSts_Fault"] == 1
     # SAFE at the first sample whose duties did not come: 1 sample after the last duties the
-    # bench got; the logger may lack that last frame (on hil_uds a killed sender can die between
-    # its datagrams to the bench and to the logger), hence <= 2 against the trace.
-    assert 1 <= (sts[-1]["BenchSts_Sample"] & 0xFFFF) - last_pwm <= 2
+    # bench accepted. On hil_uds a frame a killed sender still held for a slow receiver (its
+    # per-receiver backlog, the kernel queue being 10 datagrams) dies with it, so the bench may
+    # lack duties the logger has, or the logger duties the bench has: the trace is only bounded.
+    assert (sts[-1]["BenchSts_Sample"] & 0xFFFF) - bench["rx"]["TGT_Pwm"]["last_seq"] == 1
+    assert last_pwm <= bench["rx"]["TGT_Pwm"]["last_seq"] + 1
 
 
 def test_killed_target_sends_the_bench_to_its_safe_state(tmp_path):

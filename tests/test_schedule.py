@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from dbc.codec import RigCodec
+from dbc.e2e import encode_protected
 from hil import Experiment
 from hil.manager import param_ids
 from hil.rig import run_experiment
@@ -67,7 +68,7 @@ def test_bench_applies_a_parameter_frame():
         par = codec["HIL_Param"]
         for pid, target, v in ((param_ids(codec)["motor.R_s"], 1, 20.0), (param_ids(codec)["motor.R_R"], 2, 1.0)):
             node.handle(can.Message(arbitration_id=par.frame_id, is_fd=True, is_extended_id=False,
-                                    data=par.encode(0, target, pid, v)))
+                                    data=encode_protected(par, 0, target, pid, v)))
     assert bench.params.R_s == 20.0             # addressed to the bench: applied
     assert bench.params.R_R == pytest.approx(bench_config(_exp()).motor.R_R)   # to the target: ignored
     assert bench.motor.params.R_s == 20.0

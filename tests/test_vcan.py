@@ -36,9 +36,9 @@ def test_rig_frames_over_vcan0_seen_by_candump_and_decoded_by_cantools(tmp_path)
             for k in range(50):
                 tx.send(can.Message(arbitration_id=meas.frame_id, is_extended_id=False, is_fd=True,
                                     bitrate_switch=True,
-                                    data=meas.encode(k, 100 - k, -k, 4 * k, 12, 18350, 2)))
+                                    data=meas.encode(k, 100 - k, -k, 4 * k, 12, 18350, 2, 0)))
                 tx.send(can.Message(arbitration_id=pwm.frame_id, is_extended_id=False, is_fd=True,
-                                    bitrate_switch=True, data=pwm.encode(k, 0.25, 0.5, 0.75, 1, 3.0)))
+                                    bitrate_switch=True, data=pwm.encode(k, 0.25, 0.5, 0.75, 1, 3.0, 0)))
             got = []
             while len(got) < 100:
                 m = rx.recv(2.0)

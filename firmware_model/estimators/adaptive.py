@@ -46,6 +46,7 @@ class AdaptiveObserver:
 
     def reset(self) -> None:
         self.i = 0j
+        self.innovation = 0.0   # current error |i_s - i_hat| (A)
         self.psi = 0j
         self.w = 0.0          # electrical
         self.I = 0.0
@@ -57,6 +58,7 @@ class AdaptiveObserver:
              w_m_meas: float, theta_m_meas: float) -> None:
         i_meas = complex(i_alpha, i_beta)
         ih, psi, w, T = self.i, self.psi, self.w, self.T_s
+        self.innovation = abs(i_meas - ih)
         self.w_m_hat = w / self.p
         self.psi_alpha, self.psi_beta = psi.real, psi.imag
         lam = complex(self.a22, -w)

@@ -10,7 +10,9 @@ sample k-1, reconstructed from the duties and the measured DC link), and the enc
 and shaft angle (used only by estimators that need them, e.g. the current model; a
 sensorless estimator must ignore them). After ``step`` it exposes
 its estimates of sample k: ``w_m_hat`` (mechanical rad/s), ``psi_alpha``, ``psi_beta``
-(scaled rotor flux psi_R, Wb), and ``uses_speed_sensor``.
+(scaled rotor flux psi_R, Wb), and ``uses_speed_sensor``; optionally ``innovation``, the
+magnitude of measured minus predicted stator current (A), which the target's protection
+watches for divergence.
 """
 
 from __future__ import annotations

@@ -109,6 +109,7 @@ class ECKF:
         """x_0|0 = 0 (the paper's initialization), P_0|0 = diag(P0); the first sample
         starts with the measurement update of x_0 (x_0|-1 = 0, P_0|-1 = P0)."""
         self.x: list[complex] = [0j, 0j, 0j]
+        self.innovation = 0.0   # |y_k - x1_k|k-1| (A), watched by the target's protection
         self.P: list[list[complex]] = [[complex(self.P0[i]) if i == j else 0j for j in range(3)]
                                        for i in range(3)]
         self.w_m_hat = 0.0
@@ -120,6 +121,7 @@ class ECKF:
     def step(self, i_alpha: float, i_beta: float, u_alpha: float, u_beta: float,
              w_m_meas: float, theta_m_meas: float) -> None:
         x, P = self.x, self.P
+        self.innovation = abs(complex(i_alpha, i_beta) - x[0])
         measurement_update(x, P, complex(i_alpha, i_beta), self.R)
         if self.speed_projection:
             x[2] = complex(x[2].real, 0.0)

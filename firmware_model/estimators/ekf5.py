@@ -10,6 +10,7 @@ Q and R together leaves the gain unchanged).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -90,6 +91,7 @@ class EKF5:
 
     def reset(self) -> None:
         self.x: list[float] = [0.0] * 5
+        self.innovation = 0.0   # |y_k - C x_k|k-1| (A)
         self.P: list[list[float]] = [[self.P0[i] if i == j else 0.0 for j in range(5)] for i in range(5)]
         self.w_m_hat = 0.0
         self.psi_alpha = 0.0
@@ -98,6 +100,7 @@ class EKF5:
     def step(self, i_alpha: float, i_beta: float, u_alpha: float, u_beta: float,
              w_m_meas: float, theta_m_meas: float) -> None:
         x, P = self.x, self.P
+        self.innovation = math.hypot(i_alpha - x[0], i_beta - x[1])
         measurement_update(x, P, i_alpha, i_beta, self.R)
         self.psi_alpha, self.psi_beta = x[2], x[3]
         self.w_m_hat = x[4] / self.p

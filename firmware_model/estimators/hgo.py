@@ -78,6 +78,7 @@ class HighGainObserver:
 
     def reset(self) -> None:
         self.z = [0.0, 0.0, 0.0, 0.0, 0.0]
+        self.innovation = 0.0   # output error |i_s - (z1, z2)| (A)
         self.w_m_hat = 0.0
         self.psi_alpha = 0.0
         self.psi_beta = 0.0
@@ -145,6 +146,7 @@ class HighGainObserver:
     def step(self, i_alpha: float, i_beta: float, u_alpha: float, u_beta: float,
              w_m_meas: float, theta_m_meas: float) -> None:
         z = self.z
+        self.innovation = math.hypot(i_alpha - z[0], i_beta - z[1])
         self.w_m_hat = z[4]
         k = self.k_psi
         self.psi_alpha, self.psi_beta = k * z[2], k * z[3]

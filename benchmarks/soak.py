@@ -1,0 +1,107 @@
+"""Soak run: minutes of the ECKF bench at 10 kHz with random faults on the wire.
+
+    python benchmarks/soak.py [--minutes 1] [--rate 2e-4] [--seed 7] [--json PATH]
+
+The drive (sensored FOC with the ECKF beside it, DS1103 at 10 kHz) runs speed steps between
+50 and 120 rad/s with powder-brake load steps, while every kind of frame fault (drop,
+delay, duplicate, reorder, corrupt) hits BENCH_Meas and TGT_Pwm at ``rate`` per frame and
+either node goes off the bus for 0.3 ms about every 5 s. It reports the frames sent, received
+and lost, what the receivers detected against what was injected
+(:func:`hil.faults.detection_check`), the final states, and reads the trace file back to
+check that it holds every frame that reached the bus.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hil import Experiment  # noqa: E402
+from hil.faults import random_faults  # noqa: E402
+from hil.rig import run_experiment  # noqa: E402
+from hil.traces import read_frames  # noqa: E402
+
+
+def soak_experiment(minutes: float, rate: float, seed: int) -> Experiment:
+    duration = 60.0 * minutes
+    schedule = [{"t": 0.0, "mode": "RUN", "flux": 1.0, "speed": 0.0}]
+    t, j = 1.0, 0
+    while t < duration - 0.5:
+        schedule.append({"t": round(t, 3), "speed": (50.0, 120.0)[j % 2], "load": (1.0, 3.0, 0.0)[j % 3]})
+        t += 2.0
+        j += 1
+    return Experiment.from_dict({
+        "name": f"soak_{minutes:g}min", "board": "DS1103", "motor": "alonge2014", "duration": duration,
+        "seed": seed, "target": {"estimators": ["eckf"], "report_timing": False},
+        "sensors": {"current_noise": 0.03},
+        "schedule": schedule, "faults": random_faults(duration, rate, seed)}, "benchmarks/soak.py")
+
+
+def soak(minutes: float, rate: float, seed: int, out: Path) -> dict:
+    exp = soak_experiment(minutes, rate, seed)
+    t0 = time.perf_counter()
+    res = run_experiment(exp, out)
+    wall = time.perf_counter() - t0
+    m = res.metrics
+    f = m["faults"]
+    traced = Counter(msg.arbitration_id for msg in read_frames(res.trace))
+    names = {int(k, 16) if isinstance(k, str) and k.startswith("0x") else k: k for k in f["frames_on_wire"]}
+    from dbc.codec import RigCodec
+    codec = RigCodec()
+    on_wire = {codec[n].frame_id: c for n, c in f["frames_on_wire"].items()}
+    file_missing = {codec.by_id[i].name: c - traced.get(i, 0) for i, c in on_wire.items() if traced.get(i, 0) != c}
+    del names
+    rx_b, rx_t = f["detected"]["bench_rx"], f["detected"]["target_rx"]
+    received = sum(c["received"] for c in list(rx_b.values()) + list(rx_t.values()))
+    return {
+        "simulated_s": m["sim_time_s"], "wall_s": wall, "real_time_factor": m["sim_time_s"] / wall,
+        "rate_per_frame": rate, "seed": seed,
+        "frames_sent": sum(on_wire.values()), "frames_in_trace_file": sum(traced.values()),
+        "frames_received_by_nodes": received,
+        "injected": f["injected"], "events": f["events_total"],
+        "check": f["check"],
+        "frames_missing_from_trace_file": file_missing,
+        "final": {"bench_state": m["nodes"]["bench"]["state"], "target_state": m["nodes"]["target"]["state"],
+                  "target_trips": m["nodes"]["target"]["trips"], "ended": m["ended"]},
+        "speed_tracking_rms": m["speed_tracking"].get("steady", {}).get("rms"),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=1.0)
+    ap.add_argument("--rate", type=float, default=2e-4, help="probability per frame of each fault kind")
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "soak.json")
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        r = soak(a.minutes, a.rate, a.seed, Path(tmp) / "soak")
+    print(f"soak: {r['simulated_s']:.0f} s simulated at 10 kHz in {r['wall_s']:.0f} s "
+          f"(real-time factor {r['real_time_factor']:.2f}), seed {r['seed']}, rate {r['rate_per_frame']:g}/frame")
+    print(f"frames sent {r['frames_sent']}, in the trace file {r['frames_in_trace_file']}, "
+          f"received by the nodes {r['frames_received_by_nodes']}; fault events {r['events']}")
+    for k, v in sorted(r["injected"].items()):
+        print(f"  injected {k:28s} {v}")
+    print(f"  {'':28s}   injected  detected")
+    for k, v in r["check"]["rows"].items():
+        print(f"  {k:30s} {v['injected']:8d} {v['detected']:9d}")
+    print(f"every injected loss detected: {r['check']['all_detected']}; frames missing from the trace "
+          f"file: {r['frames_missing_from_trace_file'] or 'none'}")
+    print(f"final: bench state {r['final']['bench_state']}, target state {r['final']['target_state']}, "
+          f"trips {r['final']['target_trips']}, ended {r['final']['ended']}")
+    a.json.parent.mkdir(parents=True, exist_ok=True)
+    a.json.write_text(json.dumps(r, indent=2) + "\n")
+    print(f"wrote {a.json}")
+    return 0 if r["check"]["all_detected"] and not r["frames_missing_from_trace_file"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
