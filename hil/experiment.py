@@ -501,21 +501,29 @@ def _set_dotted(d: dict[str, Any], key: str, value: Any) -> None:
         node[parts[-1]] = value
 
 
+def _table_entries(raw: Any, section: str, keys: dict[str, Any], src: str,
+                   kind: Any) -> Any:
+    """(n, where, entry) of an array of tables ([[section]]), each checked to be a table whose
+    keys are all in ``keys``; ``kind`` names a wrong value's type in the errors."""
+    if not isinstance(raw, list):
+        raise ExperimentError(f"{src}: {section}: expected an array of tables ([[{section}]]), "
+                              f"got {kind(raw)}")
+    for n, entry in enumerate(raw, 1):
+        where = f"{section} #{n}"
+        if not isinstance(entry, dict):
+            raise ExperimentError(f"{src}: [{where}]: expected a table, got {kind(entry)}")
+        unknown = [k for k in entry if k not in keys]
+        if unknown:
+            raise ExperimentError(f"{src}: [{where}] {unknown[0]}: unknown key (expected one of: "
+                                  f"{', '.join(keys)})")
+        yield n, where, entry
+
+
 def _validate_faults(raw: Any, cfg: dict[str, Any], src: str) -> list[dict[str, Any]]:
     """[[faults]]: frame and node faults injected on the wire (hil/faults.py). Frame names are
     checked against the DBC when the rig starts."""
-    if not isinstance(raw, list):
-        raise ExperimentError(f"{src}: faults: expected an array of tables ([[faults]]), "
-                              f"got {_kind(raw)}")
     out = []
-    for n, entry in enumerate(raw, 1):
-        where = f"faults #{n}"
-        if not isinstance(entry, dict):
-            raise ExperimentError(f"{src}: [{where}]: expected a table, got {_kind(entry)}")
-        unknown = [k for k in entry if k not in FAULT_KEYS]
-        if unknown:
-            raise ExperimentError(f"{src}: [{where}] {unknown[0]}: unknown key (expected one of: "
-                                  f"{', '.join(FAULT_KEYS)})")
+    for _n, where, entry in _table_entries(raw, "faults", FAULT_KEYS, src, _kind):
         for req in ("kind", "t"):
             if req not in entry:
                 raise ExperimentError(f"{src}: [{where}] {req}: required key is missing")
@@ -559,18 +567,8 @@ def _validate_faults(raw: Any, cfg: dict[str, Any], src: str) -> list[dict[str, 
 
 
 def _validate_schedule(raw: Any, cfg: dict[str, Any], src: str) -> list[ScheduleEntry]:
-    if not isinstance(raw, list):
-        raise ExperimentError(f"{src}: schedule: expected an array of tables ([[schedule]]), "
-                              f"got {type(raw).__name__}")
     out = []
-    for n, entry in enumerate(raw, 1):
-        where = f"schedule #{n}"
-        if not isinstance(entry, dict):
-            raise ExperimentError(f"{src}: [{where}]: expected a table, got {type(entry).__name__}")
-        unknown = [k for k in entry if k not in SCHEDULE_KEYS]
-        if unknown:
-            raise ExperimentError(f"{src}: [{where}] {unknown[0]}: unknown key (expected one of: "
-                                  f"{', '.join(SCHEDULE_KEYS)})")
+    for _n, where, entry in _table_entries(raw, "schedule", SCHEDULE_KEYS, src, lambda v: type(v).__name__):
         if "t" not in entry:
             raise ExperimentError(f"{src}: [{where}] t: required key is missing (time in s)")
         vals: dict[str, Any] = {}

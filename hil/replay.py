@@ -19,7 +19,7 @@ import can
 from dbc import DBC_PATH
 from dbc.codec import RigCodec
 from hil.errors import HilError
-from hil.traces import check_trace_path, read_frames
+from hil.traces import check_trace_path, read_frames, wanted_ids
 
 
 def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed: float = 1.0,
@@ -35,18 +35,7 @@ def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed
     if not (speed > 0 and math.isfinite(speed)):
         raise HilError(f"--speed {speed}: expected a positive, finite time scale")
     check_trace_path(trace)
-    wanted = None
-    if ids:
-        codec = RigCodec(dbc, required={})
-        wanted = set()
-        for n in ids:
-            if n in codec.by_name:
-                wanted.add(codec.by_name[n].frame_id)
-            else:
-                try:
-                    wanted.add(int(n, 16))
-                except ValueError:
-                    raise HilError(f"--id {n!r}: neither a message of {dbc} nor a hex ID") from None
+    wanted = wanted_ids(RigCodec(dbc, required={}), ids, dbc) if ids else None
     frames = (m for m in read_frames(trace) if wanted is None or m.arbitration_id in wanted)
     try:
         bus = can.Bus(interface=interface, channel=channel, fd=True)

@@ -297,7 +297,8 @@ def _kind(msg: can.Message) -> str | None:
     return None
 
 
-def _wanted(codec: RigCodec, only: list[str] | None, dbc: str | Path) -> set[int] | None:
+def wanted_ids(codec: RigCodec, only: list[str] | None, dbc: str | Path) -> set[int] | None:
+    """Frame IDs of the message names or hex IDs in ``only`` (None: every frame)."""
     if not only:
         return None
     wanted = set()
@@ -324,7 +325,7 @@ def iter_decoded(path: str | Path, dbc: str | Path = DBC_PATH, only: list[str] |
     """
     path = check_trace_path(path)
     codec = RigCodec(dbc, required={})
-    wanted = _wanted(codec, only, dbc)
+    wanted = wanted_ids(codec, only, dbc)
     # Value tables (e.g. Ref_Mode 2 -> RUN) by message, for readable output.
     choices = {c.frame_id: {s.name: s.choices for s in c.message.signals if s.choices}
                for c in codec.by_name.values()}
