@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import cantools
+import numpy as np
 from cantools.database.can import Message
 
 from dbc import DBC_PATH
@@ -36,6 +37,8 @@ class FrameDecodeError(ValueError):
 
 
 _FLOAT32_MAX = 3.4028234663852886e38
+_NP_FMT = {"B": "u1", "b": "i1", "H": "u2", "h": "i2", "I": "u4", "i": "i4", "Q": "u8", "q": "i8",
+           "f": "f4", "d": "f8"}
 _INT_FMT = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h",
             (32, False): "I", (32, True): "i", (64, False): "Q", (64, True): "q"}
 
@@ -139,7 +142,9 @@ class MessageCodec:
                 return f"_r(({v} - {sl.offset!r}) / {sl.scale!r})"
             if sl.scale != 1.0:
                 return f"_r({v} / {sl.scale!r})"
-            return f"_r({v})"
+            # An integer goes as it is; anything else (a float) makes pack raise, and the
+            # saturating encoder rounds it: the same payload either way.
+            return v
 
         def dec_expr(sl: SignalLayout) -> str:
             r = f"r{payload_pos[sl.name]}"
@@ -176,6 +181,34 @@ class MessageCodec:
         self.encode = ns["encode"]
         self.decode = ns["decode"]
         self.source = src
+        by_name = {sl.name: sl for sl in order}
+        self.dtype = np.dtype({
+            "names": [sl.name for sl in order],
+            "formats": ["<" + _NP_FMT[sl.fmt] for sl in order],
+            "offsets": [sl.start_byte for sl in order],
+            "itemsize": self.length})
+        self._scaling = tuple((n, by_name[n].scale, by_name[n].offset) for n in self.signal_names)
+
+    def decode_columns(self, payloads: bytes, count: int) -> list[np.ndarray]:
+        """Decode ``count`` payloads of exactly :attr:`length` bytes each, concatenated in
+        ``payloads``, at once: one float64 column per signal in :attr:`signal_names` order, equal
+        to what :meth:`decode` gives frame by frame (``tests/test_dbc.py``). Compiled layouts
+        only (:attr:`compiled`); the others are decoded frame by frame."""
+        if not self.compiled:
+            raise TypeError(f"{self.name}: not a compiled layout; decode frame by frame")
+        if len(payloads) != count * self.length:
+            raise FrameDecodeError(f"{self.name}: {len(payloads)} bytes is not {count} frames of "
+                                   f"{self.length} bytes")
+        rec = np.frombuffer(payloads, dtype=self.dtype, count=count)
+        out = []
+        for name, scale, offset in self._scaling:
+            col = rec[name].astype(np.float64)
+            if scale != 1.0:
+                col *= scale
+            if offset != 0.0:
+                col += offset
+            out.append(col)
+        return out
 
     def _saturating_encode(self, values: Sequence[float]) -> bytes:
         if len(values) != len(self.signal_names):

@@ -23,6 +23,7 @@ accepted frame counts as a repeat.
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,6 +41,10 @@ def _table() -> bytes:
 
 
 CRC8_TABLE = _table()
+# Two bytes a step: CRC16_STEP[w ^ c] with w = b0 | b1 << 8 (little-endian word) is the
+# register after b0, b1 from c: T[T[b0 ^ c] ^ b1]. Built by translating the byte table.
+CRC8_WORD_TABLE = b"".join(CRC8_TABLE.translate(bytes(CRC8_TABLE[i ^ b1] for i in range(256)))
+                           for b1 in range(256))
 PROTECTED = ("BENCH_Meas", "TGT_Pwm", "HIL_Ref", "HIL_Param")
 
 
@@ -64,33 +69,39 @@ def frame_crc(frame_id: int, payload: bytes | bytearray) -> int:
 
 
 class Protector:
-    """Writes the CRC byte of one protected frame and checks it (the CRC is the last byte)."""
+    """Writes the CRC byte of one protected frame and checks it (the CRC is the last byte).
 
-    __slots__ = ("frame_id", "length", "pos", "seed")
+    The CRC runs two bytes a step (:data:`CRC8_WORD_TABLE`), the same CRC as :func:`crc8`
+    (``tests/test_faults.py``) at about half the cost."""
+
+    __slots__ = ("_odd", "_words", "frame_id", "length", "pos", "seed")
 
     def __init__(self, frame_id: int, length: int) -> None:
         self.frame_id = frame_id
         self.length = length
         self.seed = crc_seed(frame_id)
         self.pos = length - 1
+        self._words = struct.Struct(f"<{self.pos // 2}H").unpack_from
+        self._odd = self.pos % 2 == 1
+
+    def _crc(self, data: bytes | bytearray) -> int:
+        t = CRC8_WORD_TABLE
+        c = self.seed
+        for w in self._words(data):
+            c = t[w ^ c]
+        if self._odd:
+            c = CRC8_TABLE[c ^ data[self.pos - 1]]
+        return c ^ 0xFF
 
     def protect(self, buf: bytearray) -> bytearray:
         """Set the CRC byte of ``buf`` in place and return it."""
-        t = CRC8_TABLE
-        c = self.seed
-        for b in buf[:self.pos]:
-            c = t[c ^ b]
-        buf[self.pos] = c ^ 0xFF
+        buf[self.pos] = self._crc(buf)
         return buf
 
     def ok(self, data: bytes | bytearray) -> bool:
         if len(data) != self.length:
             return False
-        t = CRC8_TABLE
-        c = self.seed
-        for b in data[:self.pos]:
-            c = t[c ^ b]
-        return (c ^ 0xFF) == data[self.pos]
+        return self._crc(data) == data[self.pos]
 
 
 @dataclass

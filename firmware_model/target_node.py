@@ -55,6 +55,9 @@ class TargetNode:
         self._bench_sts = codec["BENCH_Status"]
         self._id_bench_sts = self._bench_sts.frame_id
         self._id_hil_sts = codec["HIL_Status"].frame_id
+        #: The frame IDs :meth:`handle` acts on (for the bus's acceptance filter).
+        self.rx_ids: tuple[int, ...] = (self._id_meas, self._id_ref, self._id_param, self._id_hil_sts,
+                                        self._id_bench_sts)
         self._protect_pwm = Protector(pwm.frame_id, pwm.length).protect
         meas, ref, par = self._meas, self._ref, self._param
         self.rx = {c.name: RxMonitor(c.name, c.length, Protector(c.frame_id, c.length),

@@ -12,8 +12,11 @@ of thousands of frames per second in one process:
   so that ``is_rx`` stays right;
 - its receive queue is a ``collections.deque`` (atomic append/popleft in CPython) instead
   of a lock-and-condition ``queue.Queue``; a blocking ``recv(timeout)`` polls it;
-- ``recv`` without filters skips :meth:`can.BusABC.recv`'s per-frame logging and filter
-  bookkeeping.
+- ``recv(0)`` skips :meth:`can.BusABC.recv`'s per-frame logging and filter bookkeeping:
+  the bus's filters (``can_filters``, ``set_filters``) act when a frame is delivered to its
+  queue, as a CAN controller's acceptance filter or SocketCAN's kernel filter does, so a
+  node that filters never sees the frames it does not want;
+- :meth:`LockstepVirtualBus.drain` takes every waiting frame at once (the recorder's way).
 
 Receivers must not mutate received frames (python-can's own consumers do not). It is
 registered as the python-can interface ``hil_virtual``; ``tests/test_rig.py`` checks that
@@ -25,6 +28,7 @@ from __future__ import annotations
 import queue
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 from can import Message
@@ -32,15 +36,33 @@ from can.interfaces.virtual import VirtualBus, channels_lock
 
 
 class _DequeQueue:
-    """The subset of ``queue.Queue`` that VirtualBus and its peers use, on a deque."""
+    """The subset of ``queue.Queue`` that VirtualBus and its peers use, on a deque, with the
+    receiving bus's acceptance filter (``match``: python-can's ``_matches_filters`` of the
+    bus, memoised per (ID, extended)) applied when a frame is delivered."""
 
-    __slots__ = ("d", "maxlen")
+    __slots__ = ("accepts", "d", "match", "maxlen")
 
     def __init__(self, maxsize: int = 0) -> None:
         self.d: deque[Message] = deque()
         self.maxlen = maxsize
+        self.match: Callable[[Message], bool] | None = None
+        #: None without filters, else the memo: frame key (:func:`_key`) -> accepted.
+        self.accepts: dict[int, bool] | None = None
+
+    def wants(self, msg: Message) -> bool:
+        """Whether the receiving bus's filters accept ``msg`` (always, without filters)."""
+        memo = self.accepts
+        if memo is None:
+            return True
+        key = _key(msg)
+        ok = memo.get(key)
+        if ok is None:
+            ok = memo[key] = bool(self.match(msg))   # type: ignore[misc]
+        return ok
 
     def put(self, item: Message, block: bool = True, timeout: float | None = None) -> None:
+        if self.accepts is not None and not self.wants(item):
+            return
         if self.maxlen and len(self.d) >= self.maxlen:
             raise queue.Full
         self.d.append(item)
@@ -71,6 +93,33 @@ class _DequeQueue:
         return not self.d
 
 
+_new_message = Message.__new__
+
+
+def _key(msg: Message) -> int:
+    """What a filter decides on: the ID and the extended flag (as bit 29)."""
+    return msg.arbitration_id | (0x20000000 if msg.is_extended_id else 0)
+
+
+def _copy(msg: Message, ts: float, data: bytes, is_rx: bool) -> Message:
+    """A received copy of ``msg``: every slot set directly (``Message.__init__``'s argument
+    handling and checks cost more than the copy itself; the sender's frame was valid)."""
+    m = _new_message(Message)
+    m.timestamp = ts
+    m.arbitration_id = msg.arbitration_id
+    m.is_extended_id = msg.is_extended_id
+    m.is_remote_frame = msg.is_remote_frame
+    m.is_error_frame = msg.is_error_frame
+    m.channel = None
+    m.dlc = msg.dlc
+    m.data = data
+    m.is_fd = msg.is_fd
+    m.is_rx = is_rx
+    m.bitrate_switch = msg.bitrate_switch
+    m.error_state_indicator = msg.error_state_indicator
+    return m
+
+
 class LockstepVirtualBus(VirtualBus):
     def __init__(self, channel: Any = None, *args: Any, rx_queue_size: int = 0, **kwargs: Any) -> None:
         super().__init__(channel, *args, rx_queue_size=rx_queue_size, **kwargs)
@@ -80,41 +129,69 @@ class LockstepVirtualBus(VirtualBus):
             self.queue = _DequeQueue(rx_queue_size)   # type: ignore[assignment]
             chan = self.channel
             chan[chan.index(old)] = self.queue
+        self._apply_filters(self._filters)      # can_filters given to the constructor
 
     def send(self, msg: Message, timeout: float | None = None) -> None:
-        self._check_if_open()
+        if not self._open:
+            self._check_if_open()
         ts = msg.timestamp if self.preserve_timestamps else time.time()
         data = bytes(msg.data)
         shared = None
         own = self.queue
+        key = -1
         for q in self.channel:
             if q is own:
                 if not self.receive_own_messages:
                     continue
-                q.put_nowait(self._copy(msg, ts, data, is_rx=False))
-            else:
-                if shared is None:
-                    shared = self._copy(msg, ts, data, is_rx=True)
+                q.put_nowait(_copy(msg, ts, data, False))
+                continue
+            memo = getattr(q, "accepts", None)
+            if memo is not None:        # the receiver's acceptance filter
+                if key < 0:
+                    key = _key(msg)
+                ok = memo.get(key)
+                if ok is None:
+                    ok = q.wants(msg)
+                if not ok:
+                    continue
+            if shared is None:
+                shared = _copy(msg, ts, data, True)
+            if memo is None:
                 q.put_nowait(shared)
+            elif q.maxlen and len(q.d) >= q.maxlen:
+                raise queue.Full
+            else:
+                q.d.append(shared)      # accepted above: no second filter check in put
 
-    @staticmethod
-    def _copy(msg: Message, ts: float, data: bytes, is_rx: bool) -> Message:
-        return Message(timestamp=ts, arbitration_id=msg.arbitration_id,
-                       is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                       is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=data, is_fd=msg.is_fd,
-                       bitrate_switch=msg.bitrate_switch,
-                       error_state_indicator=msg.error_state_indicator, is_rx=is_rx, check=False)
+    def _apply_filters(self, filters: Any) -> None:
+        """The filters act where the frame is delivered (as a CAN controller's acceptance
+        filter does), so the receive side has nothing left to filter."""
+        q = getattr(self, "queue", None)
+        if isinstance(q, _DequeQueue):      # not yet during VirtualBus.__init__
+            q.match = self._matches_filters if filters else None
+            q.accepts = {} if filters else None
 
     def recv(self, timeout: float | None = None) -> Message | None:
-        if self._filters is None and timeout == 0:
-            self._check_if_open()
+        if timeout == 0:
+            if not self._open:
+                self._check_if_open()
             d = self.queue.d
             return d.popleft() if d else None
         return super().recv(timeout)
 
+    def drain(self, out: list[Message]) -> None:
+        """Move every frame waiting in the receive queue to ``out`` (the recorder's way).
+        Frames that arrive meanwhile stay for the next call."""
+        if not self._open:
+            self._check_if_open()
+        d = self.queue.d
+        pop = d.popleft
+        for _ in range(len(d)):
+            out.append(pop())
+
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         self._check_if_open()
         try:
-            return self.queue.get(block=timeout != 0, timeout=timeout), False
+            return self.queue.get(block=timeout != 0, timeout=timeout), True   # filtered on delivery
         except queue.Empty:
-            return None, False
+            return None, True

@@ -335,7 +335,7 @@ def run_manager(a: argparse.Namespace) -> int:
         rec.close()
         tables = rec.tables()
         np.savez(Path(a.dir) / "node-manager-tables.npz",
-                 **{name: arr for name, (_, arr) in tables.items()})
+                 **{name: t.array() for name, (_, t) in tables.items()})
         stats = rec.stats()
         stats.update({"exit": code, "frame_ids": {str(k): v for k, v in rec.frame_ids.items()},
                       "wall_s": time.perf_counter() - t0, "samples_seen": k_seen + 1})

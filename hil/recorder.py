@@ -2,7 +2,7 @@
 
 The trace is written with python-can's writers (BLF by default, ASC, candump ``.log``),
 with the frames' own timestamps, which in lockstep are the experiment's time. At the same
-time each known frame is decoded with the DBC codec into per-message row blocks, from
+time each known frame is decoded with the DBC codec into per-message columns on disk, from
 which :mod:`hil.signals` builds the signal table after the run (no second pass over the
 trace). Frame counts by payload length feed the bus-load metrics.
 """
@@ -10,21 +10,28 @@ trace). Frame counts by payload length feed the bus-load metrics.
 from __future__ import annotations
 
 from collections import Counter
+from operator import attrgetter
 from pathlib import Path
 
 import can
 import numpy as np
 
 from dbc.codec import FrameDecodeError, RigCodec
+from hil.blf_batch import BatchBLFWriter
+from hil.columns import ColumnStore, ColumnTable
 
 TRACE_FORMATS = {"blf": ".blf", "asc": ".asc", "log": ".log"}
-_BLOCK = 8192
+# zlib level of the BLF containers: 1 (fastest) costs 0.7 us a frame against 1.8 us for
+# python-can's default 6, for a file 17 % larger (measured on the ECKF bench's frames).
+BLF_COMPRESSION = 1
+BATCH = 4096     # frames handled at once (about 0.1 s at 10 kHz)
+_AID, _TS, _DATA, _FD = (attrgetter(a) for a in ("arbitration_id", "timestamp", "data", "is_fd"))
 
 
 def open_writer(path: Path, fmt: str, channel: str = "can0") -> can.io.generic.MessageWriter:
     """python-can's writer for ``fmt``; ``channel`` names the interface in candump logs."""
     if fmt == "blf":
-        return can.BLFWriter(path)
+        return BatchBLFWriter(path, compression_level=BLF_COMPRESSION)
     if fmt == "asc":
         return can.ASCWriter(path)
     if fmt == "log":
@@ -32,47 +39,27 @@ def open_writer(path: Path, fmt: str, channel: str = "can0") -> can.io.generic.M
     raise ValueError(f"unknown trace format {fmt!r} (expected one of {', '.join(TRACE_FORMATS)})")
 
 
-class MessageColumns:
-    """Rows (timestamp, signal values...) of one message, kept in float64 blocks."""
-
-    __slots__ = ("blocks", "names", "rows")
-
-    def __init__(self, names: tuple[str, ...]) -> None:
-        self.names = names
-        self.rows: list[tuple] = []
-        self.blocks: list[np.ndarray] = []
-
-    def add(self, row: tuple) -> None:
-        rows = self.rows
-        rows.append(row)
-        if len(rows) >= _BLOCK:
-            self.blocks.append(np.asarray(rows, dtype=np.float64))
-            rows.clear()
-
-    def array(self) -> np.ndarray:
-        if self.rows:
-            self.blocks.append(np.asarray(self.rows, dtype=np.float64))
-            self.rows.clear()
-        if not self.blocks:
-            return np.empty((0, len(self.names) + 1))
-        if len(self.blocks) > 1:
-            self.blocks = [np.concatenate(self.blocks)]
-        return self.blocks[0]
-
-
 class TraceRecorder:
-    """Receives every frame of its bus, writes it to the trace and decodes it."""
+    """Receives every frame of its bus, writes it to the trace and decodes it.
+
+    Frames are taken off the bus at once and handled in batches of :data:`BATCH` (and at
+    :meth:`close`): the BLF trace through :class:`~hil.blf_batch.BatchBLFWriter`, the other
+    formats frame by frame through python-can's writers; the decoding a whole message's
+    frames at once (:meth:`~dbc.codec.MessageCodec.decode_columns`) into a
+    :class:`~hil.columns.ColumnStore` on disk, so memory stays flat however long the run.
+    A run that stops early loses nothing: :meth:`close` writes the pending batch.
+    """
 
     def __init__(self, bus: can.BusABC, codec: RigCodec, path: Path, fmt: str = "blf",
-                 channel: str = "can0") -> None:
+                 channel: str = "can0", batch: int = 0) -> None:
         self.bus = bus
         self.codec = codec
         self.path = Path(path)
         self.writer = open_writer(self.path, fmt, channel)
-        self._write = self.writer.on_message_received
-        self.columns: dict[int, MessageColumns] = {
-            c.frame_id: MessageColumns(c.signal_names) for c in codec.by_name.values()}
-        self._decoders = {fid: c.decode for fid, c in codec.by_id.items()}
+        self._batched = isinstance(self.writer, BatchBLFWriter)
+        self.batch = batch or BATCH
+        self.store = ColumnStore({c.name: ("timestamp", *c.signal_names) for c in codec.by_name.values()})
+        self._codecs = dict(codec.by_id)
         self.names = {c.frame_id: c.name for c in codec.by_name.values()}
         self.frame_sizes: Counter = Counter()   # (payload length, is_fd) -> count
         self.frame_ids: Counter = Counter()
@@ -80,51 +67,105 @@ class TraceRecorder:
         self.undecodable = 0
         self.frames = 0
         self.closed = False
+        self._pending: list[can.Message] = []
+        self._drain = getattr(bus, "drain", None)
 
     def poll(self) -> int:
-        n = 0
-        recv = self.bus.recv
-        while True:
-            msg = recv(0.0)
-            if msg is None:
-                return n
-            n += 1
-            self.record(msg)
+        pending = self._pending
+        n0 = len(pending)
+        if self._drain is not None:
+            self._drain(pending)
+        else:
+            recv = self.bus.recv
+            while True:
+                msg = recv(0.0)
+                if msg is None:
+                    break
+                pending.append(msg)
+        n = len(pending) - n0
+        if len(pending) >= self.batch:
+            self.flush()
+        return n
 
     def record(self, msg: can.Message) -> None:
-        if msg.channel is not None:
-            # The writers turn a channel name into a number by its trailing digits ("vcan0" ->
-            # 1); a bus channel such as "t1a2b3" would overflow BLF's field. The trace has one
-            # channel: the writer's own (CAN 1, or the name given for candump logs).
-            msg.channel = None
-        self._write(msg)
-        self.frames += 1
-        aid = msg.arbitration_id
-        self.frame_ids[aid] += 1
-        self.frame_sizes[(len(msg.data), msg.is_fd)] += 1
-        dec = self._decoders.get(aid)
-        if dec is None:
-            self.unknown += 1
+        """Log one frame received elsewhere (the cross-process manager's own loop)."""
+        self._pending.append(msg)
+        if len(self._pending) >= self.batch:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the pending frames to the trace and their decoded rows to the store."""
+        msgs = self._pending
+        if not msgs:
             return
-        try:
-            self.columns[aid].add((msg.timestamp, *dec(msg.data)))
-        except FrameDecodeError:
-            self.undecodable += 1
+        self._pending = []
+        self.frames += len(msgs)
+        m = len(msgs)
+        aid = np.fromiter(map(_AID, msgs), dtype=np.int64, count=m)
+        ts = np.fromiter(map(_TS, msgs), dtype=np.float64, count=m)
+        data = list(map(_DATA, msgs))
+        if self._batched:
+            self.writer.write_batch(msgs, ts, aid, data)
+        else:
+            write = self.writer.on_message_received
+            for msg in msgs:
+                # The writers turn a channel name into a number by its trailing digits
+                # ("vcan0" -> 1); a bus channel such as "t1a2b3" would overflow BLF's field.
+                # The trace has one channel: the writer's own (CAN 1, or the name for candump).
+                msg.channel = None
+                write(msg)
+        size = np.fromiter(map(len, data), dtype=np.int64, count=m)
+        fd = np.fromiter(map(_FD, msgs), dtype=bool, count=m)
+        keys, counts = np.unique(size * 2 + fd, return_counts=True)
+        for key, cnt in zip(keys.tolist(), counts.tolist(), strict=True):
+            self.frame_sizes[(key >> 1, bool(key & 1))] += cnt
+        ids, counts = np.unique(aid, return_counts=True)
+        order = np.argsort(aid, kind="stable")      # each ID's frames, in arrival order
+        start = 0
+        for fid, cnt in zip(ids.tolist(), counts.tolist(), strict=True):
+            self.frame_ids[fid] += cnt
+            sel = order[start:start + cnt]
+            start += cnt
+            c = self._codecs.get(fid)
+            if c is None:
+                self.unknown += cnt
+                continue
+            g_ts = ts[sel]
+            g_data = [data[i] for i in sel.tolist()]
+            g_size = size[sel]
+            if c.compiled and g_size.min() == c.length == g_size.max():
+                cols = c.decode_columns(b"".join(g_data), cnt)
+            else:
+                rows, keep = [], []
+                for i, d in enumerate(g_data):
+                    try:
+                        rows.append(c.decode(d))
+                        keep.append(i)
+                    except FrameDecodeError:
+                        self.undecodable += 1
+                if not rows:
+                    continue
+                g_ts = g_ts[keep]
+                arr = np.asarray(rows, dtype=np.float64)
+                cols = [arr[:, j] for j in range(arr.shape[1])]
+            self.store.tables[c.name].append([g_ts, *cols])
 
     def stats(self) -> dict:
         return {"frames": self.frames, "unknown": self.unknown, "undecodable": self.undecodable}
 
     def close(self) -> None:
-        """Drain what is left on the bus and close the trace properly."""
+        """Drain what is left on the bus, write it and close the trace properly."""
         if self.closed:
             return
         try:
             self.poll()
+            self.flush()
         finally:
             self.writer.stop()
+            self.store.close_files()
             self.closed = True
 
-    def tables(self) -> dict[str, tuple[tuple[str, ...], np.ndarray]]:
-        """Decoded rows per message name: (("timestamp", signals...), array)."""
-        return {self.names[fid]: (("timestamp", *c.names), c.array())
-                for fid, c in self.columns.items()}
+    def tables(self) -> dict[str, tuple[tuple[str, ...], ColumnTable]]:
+        """Decoded rows per message name: (("timestamp", signals...), table), where the table
+        gives ``len()``, ``column(j)`` and ``array()``."""
+        return {name: (t.names, t) for name, t in self.store.tables.items()}

@@ -37,6 +37,7 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -57,7 +58,7 @@ from hil.faults import FaultyBus, detection_check, specs
 from hil.manager import ExperimentManager
 from hil.progress import Progress
 from hil.recorder import TRACE_FORMATS, TraceRecorder
-from hil.signals import build_signals, check_format, write_signals
+from hil.signals import SignalTable, check_format, write_signals
 from host.bench import Bench
 from host.bench_node import BenchNode
 
@@ -83,7 +84,7 @@ class RunResult:
     signals_path: Path | None
     metrics: dict[str, Any]
     run: dict[str, Any]
-    signals: dict[str, np.ndarray] = field(repr=False, default_factory=dict)
+    signals: Mapping[str, np.ndarray] = field(repr=False, default_factory=dict)
 
 
 def free_channel() -> str:
@@ -167,6 +168,11 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
     target = TargetNode(wrapped.get("target", target_bus), codec, app, telemetry_every=tcfg["telemetry_every"],
                         report_timing=tcfg["report_timing"], meas_timeout=tcfg["meas_timeout"],
                         manager_timeout=max(1, round(tcfg["manager_timeout"] / T_s)))
+
+    # Each node's acceptance filter: the frames its handle() acts on (the others, e.g. the
+    # truth and telemetry frames, go to the recorder only).
+    for b, node in ((bench_bus, bench_node), (target_bus, target)):
+        b.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in node.rx_ids])
 
     ended = "completed"
     error: str | None = None
@@ -330,7 +336,7 @@ def fault_report(fault_specs: list, wrapped: dict[str, FaultyBus], recorder: Tra
 class RunRecord:
     """What a run leaves for the results, whoever ran it (one process or several)."""
 
-    tables: dict[str, tuple[tuple[str, ...], np.ndarray]]
+    tables: Mapping[str, tuple[tuple[str, ...], Any]]    # rows: a 2-D array or a ColumnTable
     frame_ids: dict[int, int]
     samples: int
     planned: int
@@ -354,7 +360,7 @@ def write_results(out: Path, exp: Experiment, rec: RunRecord, codec: RigCodec, t
     board = get_board(exp.board)
     T_s = board.T_s
     n_done = rec.samples
-    sig = build_signals(rec.tables, T_s, n_done, build.calibration_dict(exp))
+    sig = SignalTable(rec.tables, T_s, n_done, build.calibration_dict(exp))   # columns built on demand
     sig_path = write_signals(out / "signals", sig, signals_format) if n_done else None
     settle = exp.config["metrics"]["settle"]
     sim_time = n_done * T_s

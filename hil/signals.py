@@ -13,7 +13,9 @@ CSV, MATLAB .mat, Parquet (needs pyarrow, the ``parquet`` extra) or MF4 (needs a
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -30,41 +32,95 @@ def sample_index(timestamps: np.ndarray, T_s: float, t0: float = 0.0) -> np.ndar
     return np.floor((timestamps - t0) / T_s + 1e-6).astype(np.int64)
 
 
-def build_signals(tables: dict[str, tuple[tuple[str, ...], np.ndarray]], T_s: float,
-                  n_samples: int, calibration: dict[str, float] | None = None,
-                  t0: float = 0.0) -> dict[str, np.ndarray]:
-    k = np.arange(n_samples, dtype=np.int64)
-    out: dict[str, np.ndarray] = {"t": k * T_s, "k": k.astype(np.float64)}
-    for name in PER_SAMPLE + HELD:
-        if name not in tables:
-            continue
-        cols, arr = tables[name]
-        idx = unwrap(arr[:, 1]) if len(arr) else np.empty(0, np.int64)   # column 1: the Seq
-        ok = (idx >= 0) & (idx < n_samples)
-        idx, arr = idx[ok], arr[ok]
+class SignalTable(Mapping):
+    """The signal table as a read-only mapping name -> column, each column built when asked
+    for (and not kept), from the per-message tables (``(names, rows)`` with rows a 2-D array or
+    a :class:`~hil.columns.ColumnTable`). Writing it or computing metrics therefore holds a
+    few columns at a time, never the whole table."""
+
+    def __init__(self, tables: Mapping[str, tuple[tuple[str, ...], Any]], T_s: float,
+                 n_samples: int, calibration: dict[str, float] | None = None) -> None:
+        self.tables = tables
+        self.T_s = T_s
+        self.n = n_samples
+        self.calibration = calibration
+        self._where: dict[str, tuple[str, int]] = {}
+        for name in PER_SAMPLE + HELD:
+            if name in tables:
+                cols = tables[name][0]
+                for j, c in enumerate(cols[1:], 1):
+                    self._where[c] = (name, j)
+        self._derived: dict[str, tuple[str, ...]] = {}
+        if "Tru_PsiA" in self._where:
+            self._derived["Tru_FluxMag"] = ("Tru_PsiA", "Tru_PsiB")
+        if calibration and "Meas_IaAdc" in self._where:
+            for out, src in (("Meas_Ia", "Meas_IaAdc"), ("Meas_Ib", "Meas_IbAdc"),
+                             ("Meas_Torque", "Meas_TorqueAdc"), ("Meas_Vdc", "Meas_VdcAdc")):
+                self._derived[out] = (src,)
+        self._keys = ("t", "k", *self._where, *self._derived)
+        self._index_cache: tuple[str, np.ndarray, np.ndarray, Any] | None = None
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._keys)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._where or key in self._derived or key in ("t", "k")
+
+    def _rows(self, name: str) -> tuple[np.ndarray, np.ndarray, Any]:
+        """(rows kept, their sample index, the table) of a message, the last one cached."""
+        c = self._index_cache
+        if c is not None and c[0] == name:
+            return c[1], c[2], c[3]
+        _, rows = self.tables[name]
+        seq = _column(rows, 1)
+        idx = unwrap(seq) if len(seq) else np.empty(0, np.int64)      # column 1: the Seq
+        ok = np.flatnonzero((idx >= 0) & (idx < self.n))
+        idx = idx[ok]
         if name in HELD:
             order = np.argsort(idx, kind="stable")
-            idx, arr = idx[order], arr[order]
-            pos = np.searchsorted(idx, k, side="right") - 1
-            have = pos >= 0
-            for j, c in enumerate(cols[1:], 1):
-                col = np.full(n_samples, np.nan)
-                col[have] = arr[pos[have], j]
-                out[c] = col
-        else:
-            for j, c in enumerate(cols[1:], 1):
-                col = np.full(n_samples, np.nan)
-                col[idx] = arr[:, j]
-                out[c] = col
-    if "Tru_PsiA" in out:
-        out["Tru_FluxMag"] = np.hypot(out["Tru_PsiA"], out["Tru_PsiB"])
-    if calibration and "Meas_IaAdc" in out:
-        lsb, mid = calibration["adc_lsb"], calibration["adc_mid"]
-        out["Meas_Ia"] = (out["Meas_IaAdc"] * lsb + mid) / calibration["current_gain"]
-        out["Meas_Ib"] = (out["Meas_IbAdc"] * lsb + mid) / calibration["current_gain"]
-        out["Meas_Torque"] = (out["Meas_TorqueAdc"] * lsb + mid) / calibration["torque_gain"]
-        out["Meas_Vdc"] = (out["Meas_VdcAdc"] * lsb + mid) / calibration["vdc_gain"]
-    return out
+            ok, idx = ok[order], idx[order]
+        self._index_cache = (name, ok, idx, rows)
+        return ok, idx, rows
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        n = self.n
+        if key == "t":
+            return np.arange(n, dtype=np.int64) * self.T_s
+        if key == "k":
+            return np.arange(n, dtype=np.float64)
+        if key in self._where:
+            name, j = self._where[key]
+            ok, idx, rows = self._rows(name)
+            vals = _column(rows, j)[ok]
+            col = np.full(n, np.nan)
+            if name in HELD:
+                pos = np.searchsorted(idx, np.arange(n), side="right") - 1
+                have = pos >= 0
+                col[have] = vals[pos[have]]
+            else:
+                col[idx] = vals
+            return col
+        if key in self._derived:
+            if key == "Tru_FluxMag":
+                return np.hypot(self["Tru_PsiA"], self["Tru_PsiB"])
+            cal = self.calibration
+            gain = {"Meas_Ia": "current_gain", "Meas_Ib": "current_gain",
+                    "Meas_Torque": "torque_gain", "Meas_Vdc": "vdc_gain"}[key]
+            return (self[self._derived[key][0]] * cal["adc_lsb"] + cal["adc_mid"]) / cal[gain]
+        raise KeyError(key)
+
+
+def _column(rows: Any, j: int) -> np.ndarray:
+    return rows.column(j) if hasattr(rows, "column") else np.asarray(rows)[:, j]
+
+
+def build_signals(tables: Mapping[str, tuple[tuple[str, ...], Any]], T_s: float,
+                  n_samples: int, calibration: dict[str, float] | None = None) -> dict[str, np.ndarray]:
+    """The whole signal table in memory (see :class:`SignalTable` for the columns)."""
+    return dict(SignalTable(tables, T_s, n_samples, calibration))
 
 
 _NEEDS = {"parquet": ("pyarrow", "parquet"), "mf4": ("asammdf", "mf4")}
@@ -86,9 +142,21 @@ def check_format(fmt: str, what: str = "signals format") -> str:
     return fmt
 
 
-def write_signals(path: Path, signals: dict[str, np.ndarray], fmt: str = "npz") -> Path:
+def _write_npz(path: Path, signals: Mapping[str, np.ndarray]) -> None:
+    """What ``np.savez`` writes, one column at a time (a :class:`SignalTable` is never whole
+    in memory): a zip of one ``.npy`` per column, through numpy's own ``.npy`` writer."""
+    import zipfile
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for name in signals:
+            with zf.open(name + ".npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(signals[name]), allow_pickle=False)
+
+
+def write_signals(path: Path, signals: Mapping[str, np.ndarray], fmt: str = "npz") -> Path:
     """Write the table; returns the file written (``path`` with the format's suffix, or
     ``path`` itself when its suffix is the format's in another case, e.g. ``x.CSV``).
+    NPZ (the default) is written a column at a time; the other formats hold the table in
+    memory while they write it.
 
     The table is written to a temporary file beside it first and renamed over ``path`` only
     when complete: a failed write leaves an earlier file of that name as it was."""
@@ -107,10 +175,12 @@ def write_signals(path: Path, signals: dict[str, np.ndarray], fmt: str = "npz") 
     return path
 
 
-def _write(path: Path, signals: dict[str, np.ndarray], fmt: str) -> None:
+def _write(path: Path, signals: Mapping[str, np.ndarray], fmt: str) -> None:
     if fmt == "npz":
-        np.savez(path, **signals)
-    elif fmt == "csv":
+        _write_npz(path, signals)
+        return
+    signals = dict(signals)     # the other writers take the whole table at once
+    if fmt == "csv":
         names = list(signals)
         np.savetxt(path, np.column_stack([signals[n] for n in names]), delimiter=",",
                    header=",".join(names), comments="", fmt="%.9g")

@@ -45,6 +45,8 @@ class BenchNode:
         self._pwm, self._ref, self._param = codec["TGT_Pwm"], codec["HIL_Ref"], codec["HIL_Param"]
         self._id_pwm, self._id_ref, self._id_param = (self._pwm.frame_id, self._ref.frame_id,
                                                       self._param.frame_id)
+        #: The frame IDs :meth:`handle` acts on (for the bus's acceptance filter).
+        self.rx_ids: tuple[int, ...] = (self._id_pwm, self._id_ref, self._id_param)
 
         def msg(c) -> can.Message:
             return can.Message(arbitration_id=c.frame_id, is_extended_id=False, is_fd=c.is_fd,

@@ -28,6 +28,11 @@ class AdcSpec:
     def __post_init__(self) -> None:
         if self.bits < 2 or not self.v_max > self.v_min:
             raise ValueError("need bits >= 2 and v_max > v_min")
+        # The constants of to_counts, computed once (the same arithmetic as the properties).
+        object.__setattr__(self, "_mid", 0.5 * (self.v_min + self.v_max))
+        object.__setattr__(self, "_lsb", (self.v_max - self.v_min) / (1 << self.bits))
+        object.__setattr__(self, "_cmin", -(1 << (self.bits - 1)))
+        object.__setattr__(self, "_cmax", (1 << (self.bits - 1)) - 1)
 
     @property
     def lsb(self) -> float:
@@ -44,11 +49,11 @@ class AdcSpec:
 
     def to_counts(self, v: float) -> int:
         """Round to the nearest code (halves up), clip at the full-scale codes."""
-        x = (v - 0.5 * (self.v_min + self.v_max)) / self.lsb
-        if not x < self.code_max:          # also catches +inf
-            return self.code_max
-        if not x > self.code_min:
-            return self.code_min
+        x = (v - self._mid) / self._lsb      # type: ignore[attr-defined]
+        if not x < self._cmax:              # also catches +inf  # type: ignore[attr-defined]
+            return self._cmax               # type: ignore[attr-defined]
+        if not x > self._cmin:              # type: ignore[attr-defined]
+            return self._cmin               # type: ignore[attr-defined]
         return math.floor(x + 0.5)
 
     def counts_to_volts(self, c: int) -> float:

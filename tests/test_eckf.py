@@ -223,3 +223,34 @@ def test_table2_mean_errors_near_zero(tmp_path):
         stats[label] = e
     assert stats["noise 0.03 A"]["speed_error"]["std"] > 5 * stats["no noise"]["speed_error"]["std"]
     assert stats["noise 0.03 A"]["flux_error"]["std"] > 5 * stats["no noise"]["flux_error"]["std"]
+
+
+def test_hermitian_form_is_the_dense_form_to_rounding():
+    """The default (unrolled, upper triangle of P) and the paper's dense formulas, on the same
+    data from x0 = 0 through convergence and a speed step: the same filter to rounding."""
+    mp = get_motor("alonge2014")
+    m = InductionMotor(mp, T_S, n_sub=4, w_m_fixed=50.0)
+    h, d = ECKF(MODEL, T_S), ECKF(MODEL, T_S, form="dense")
+    assert h.form == "hermitian" and d.form == "dense"
+    ws, U = 2 * math.pi * 17.0, 120.0
+    worst = 0.0
+    for k in range(6000):
+        t = k * T_S
+        if k == 3000:
+            m = InductionMotor(mp, T_S, n_sub=4, w_m_fixed=120.0)
+            ws, U = 2 * math.pi * 40.0, 280.0
+        u = U * cmath.exp(1j * ws * (t + T_S / 2))
+        i = m.i_s
+        for f in (h, d):
+            f.step(i.real, i.imag, u.real, u.imag, 0.0, 0.0)
+        m.step(u)
+        scale_x = max(abs(v) for v in d.x)
+        worst = max(worst, max(abs(a - b) for a, b in zip(h.x, d.x, strict=True)) / scale_x)
+        Ph, Pd = np.array(h.P), np.array(d.P)
+        assert np.allclose(Ph, Ph.conj().T)                  # Hermitian by construction
+        assert np.max(np.abs(Ph - Pd)) <= 1e-9 * np.max(np.abs(Pd)), k
+    assert worst < 1e-9
+    assert abs(h.w_m_hat - d.w_m_hat) < 1e-8 * abs(d.w_m_hat)
+    assert h.max_imag_P == pytest.approx(d.max_imag_P, rel=1e-6, abs=1e-12)
+    with pytest.raises(ValueError, match="form"):
+        ECKF(MODEL, T_S, form="sparse")

@@ -358,3 +358,22 @@ def test_short_soak_every_injected_loss_detected_and_trace_complete(tmp_path):
     assert r["check"]["all_detected"], r["check"]["rows"]
     assert r["frames_missing_from_trace_file"] == {} and r["frames_sent"] == r["frames_in_trace_file"]
     assert r["final"]["target_trips"] == [] and r["final"]["ended"] == "completed"
+
+
+def test_word_step_crc_is_the_byte_crc():
+    """The Protector's two-bytes-a-step CRC against the plain byte-wise CRC-8 SAE J1850 for every
+    frame length 2..64 and random IDs/payloads; every single-bit error is detected."""
+    import random
+
+    from dbc.e2e import Protector, crc8, frame_crc
+    assert crc8(b"123456789") == 0x4B                    # the SAE J1850 check value
+    r = random.Random(3)
+    for length in range(2, 65):
+        for _ in range(20):
+            fid = r.randrange(2048)
+            p = Protector(fid, length)
+            buf = p.protect(bytearray(r.randbytes(length)))
+            assert buf[-1] == frame_crc(fid, bytes(buf[:-1])) and p.ok(bytes(buf))
+            bit = r.randrange(8 * (length - 1))
+            buf[bit // 8] ^= 1 << (bit % 8)
+            assert not p.ok(bytes(buf))
