@@ -20,9 +20,10 @@ for the one-period computation delay plus the zero-order hold of the PWM.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+from fastpath import kernel_for
+from firmware_model.foc_kernel import foc_step
 from firmware_model.machine_model import MotorModel
 from firmware_model.pi import PIController
 
@@ -45,11 +46,15 @@ class FocConfig:
 class FieldOrientedController:
     """The four PI loops. ``step`` returns the stator-voltage reference (alpha, beta)."""
 
-    def __init__(self, model: MotorModel, T_s: float, cfg: FocConfig) -> None:
+    def __init__(self, model: MotorModel, T_s: float, cfg: FocConfig, kernel: str = "auto") -> None:
         self.T_s = T_s
         self.cfg = cfg
+        self._kernel, self.kernel = kernel_for(foc_step, kernel)
         self.set_model(model)
         self.reset()
+        if self.kernel == "numba":      # compile (or load from the cache) now, not in the loop
+            self._kernel(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, False, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                         1.0, 1.0, 1.0, self._prm)
 
     def set_model(self, model: MotorModel) -> None:
         cfg, T_s = self.cfg, self.T_s
@@ -66,6 +71,10 @@ class FieldOrientedController:
         self.a22 = model.a22
         self.k_T = 1.5 * model.p
         self.p = model.p
+        pd, pq, pp = self.pi_d, self.pi_q, self.pi_psi
+        self._prm = (cfg.i_max, cfg.T_max, self.k_T, self.k_slip, self.L_sigma, self.a22, float(self.p), T_s,
+                     1.0 if cfg.delay_compensation else 0.0, pd.k_p, pd.k_i, pd.k_t, pq.k_p, pq.k_i, pq.k_t,
+                     pp.k_p, pp.k_i, pp.k_t, pp.u_min, pp.u_max)
 
     def reset(self) -> None:
         for pi in (self.pi_d, self.pi_q, self.pi_psi, self.pi_w):
@@ -78,51 +87,18 @@ class FieldOrientedController:
     def step(self, i_alpha: float, i_beta: float, psi_alpha: float, psi_beta: float,
              w_m: float, w_m_ref: float, psi_ref: float, u_dc: float,
              speed_loop: bool, orientation: tuple[float, float] | None = None) -> tuple[float, float]:
-        """One sample. The frame is the flux vector's (direct FOC) unless ``orientation``
-        = (cos, sin) of an imposed field angle is given (indirect FOC, ``firmware_model.ifoc``)."""
-        cfg = self.cfg
-        psi = math.hypot(psi_alpha, psi_beta)
-        if orientation is not None:
-            c, s = orientation
-        elif psi > 1e-3:
-            c, s = psi_alpha / psi, psi_beta / psi
-        else:
-            c, s = 1.0, 0.0
-        self.theta = math.atan2(s, c)
-        i_d = c * i_alpha + s * i_beta
-        i_q = -s * i_alpha + c * i_beta
-        self.i_d, self.i_q = i_d, i_q
-        # Flux loop -> i_d reference.
-        i_d_ref = self.pi_psi.step(psi_ref - psi)
-        if i_d_ref < 0.0:
-            i_d_ref = 0.0
-        # Speed loop -> torque -> i_q reference, limited by what the current limit leaves.
-        psi_for_torque = psi if psi > 0.1 * psi_ref else max(0.1 * psi_ref, 1e-3)
-        i_q_lim = math.sqrt(max(cfg.i_max * cfg.i_max - i_d_ref * i_d_ref, 0.0))
-        T_lim = self.k_T * psi_for_torque * i_q_lim
+        """One sample (:func:`~firmware_model.foc_kernel.foc_step`). The frame is the flux
+        vector's (direct FOC) unless ``orientation`` = (cos, sin) of an imposed field angle is
+        given (indirect FOC, ``firmware_model.ifoc``)."""
+        pd, pq, pp, pw = self.pi_d, self.pi_q, self.pi_psi, self.pi_w
+        c, s = orientation if orientation is not None else (1.0, 0.0)
+        (u_alpha, u_beta, self.theta, self.i_d, self.i_q, self.i_d_ref, self.i_q_ref, self.T_e_ref,
+         self.omega_s, T_lim, u_max, u_q_max, pd.I, pq.I, pp.I, pw.I) = self._kernel(
+            i_alpha, i_beta, psi_alpha, psi_beta, w_m, w_m_ref, psi_ref, u_dc, speed_loop,
+            orientation is not None, c, s, pd.I, pq.I, pp.I, pw.I, pw.k_p, pw.k_i, pw.k_t, self._prm)
+        # the limits the loops ran with (state of the PI objects, as a PI step leaves them)
         if speed_loop:
-            self.pi_w.u_max = T_lim if T_lim < cfg.T_max else cfg.T_max
-            self.pi_w.u_min = -self.pi_w.u_max
-            T_e_ref = self.pi_w.step(w_m_ref - w_m)
-        else:
-            self.pi_w.reset()
-            T_e_ref = 0.0
-        self.T_e_ref = T_e_ref
-        i_q_ref = T_e_ref / (self.k_T * psi_for_torque)
-        self.i_d_ref, self.i_q_ref = i_d_ref, i_q_ref
-        # Current loops with decoupling feed-forward and the voltage limit (d-axis priority).
-        w = self.p * w_m
-        omega_s = w + self.k_slip * i_q / psi_for_torque
-        self.omega_s = omega_s
-        u_max = u_dc * _INV_SQRT3
-        pi_d, pi_q = self.pi_d, self.pi_q
-        pi_d.u_max, pi_d.u_min = u_max, -u_max
-        u_d = pi_d.step(i_d_ref - i_d, -omega_s * self.L_sigma * i_q - self.a22 * psi)
-        u_q_max = math.sqrt(max(u_max * u_max - u_d * u_d, 0.0))
-        pi_q.u_max, pi_q.u_min = u_q_max, -u_q_max
-        u_q = pi_q.step(i_q_ref - i_q, omega_s * self.L_sigma * i_d + w * psi)
-        if cfg.delay_compensation:
-            dth = 1.5 * omega_s * self.T_s
-            cd, sd = math.cos(dth), math.sin(dth)
-            c, s = c * cd - s * sd, s * cd + c * sd
-        return c * u_d - s * u_q, s * u_d + c * u_q
+            pw.u_max, pw.u_min = T_lim, -T_lim
+        pd.u_max, pd.u_min = u_max, -u_max
+        pq.u_max, pq.u_min = u_q_max, -u_q_max
+        return u_alpha, u_beta

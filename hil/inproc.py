@@ -138,30 +138,29 @@ class LockstepVirtualBus(VirtualBus):
         data = bytes(msg.data)
         shared = None
         own = self.queue
-        key = -1
+        key = msg.arbitration_id | (0x20000000 if msg.is_extended_id else 0)    # as _key()
         for q in self.channel:
             if q is own:
-                if not self.receive_own_messages:
-                    continue
-                q.put_nowait(_copy(msg, ts, data, False))
+                if self.receive_own_messages:
+                    q.put_nowait(_copy(msg, ts, data, False))
                 continue
-            memo = getattr(q, "accepts", None)
-            if memo is not None:        # the receiver's acceptance filter
-                if key < 0:
-                    key = _key(msg)
+            if type(q) is not _DequeQueue:        # a stock VirtualBus peer
+                if shared is None:
+                    shared = _copy(msg, ts, data, True)
+                q.put_nowait(shared)
+                continue
+            memo = q.accepts
+            if memo is not None:                # the receiver's acceptance filter
                 ok = memo.get(key)
                 if ok is None:
                     ok = q.wants(msg)
                 if not ok:
                     continue
+            if q.maxlen and len(q.d) >= q.maxlen:
+                raise queue.Full
             if shared is None:
                 shared = _copy(msg, ts, data, True)
-            if memo is None:
-                q.put_nowait(shared)
-            elif q.maxlen and len(q.d) >= q.maxlen:
-                raise queue.Full
-            else:
-                q.d.append(shared)      # accepted above: no second filter check in put
+            q.d.append(shared)
 
     def _apply_filters(self, filters: Any) -> None:
         """The filters act where the frame is delivered (as a CAN controller's acceptance

@@ -11,7 +11,7 @@ The bench is the time master; one sample k is:
     target.tick(k)     the board's sample timer: a missing measurement is counted
     bench.advance(k)   plant over [t_k, t_k+1] with the duties of k-1
     bench.poll()       duties of k stored for the next period
-    recorder.poll()    every frame to the trace
+    recorder.poll()    every frame to the trace (every 32 samples: the frames wait in its queue)
 
 With ``[[faults]]`` in the experiment, each node's bus is wrapped in a
 :class:`~hil.faults.FaultyBus` and a stopped node is no longer called; ``metrics.json`` then
@@ -170,9 +170,12 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
                         manager_timeout=max(1, round(tcfg["manager_timeout"] / T_s)))
 
     # Each node's acceptance filter: the frames its handle() acts on (the others, e.g. the
-    # truth and telemetry frames, go to the recorder only).
-    for b, node in ((bench_bus, bench_node), (target_bus, target)):
-        b.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in node.rx_ids])
+    # truth and telemetry frames, go to the recorder only). On hil_virtual only, which filters
+    # on delivery; python-can's stock bus filters in recv(), where recv(0) may return None
+    # with a wanted frame still queued behind an unwanted one.
+    if interface == "hil_virtual":
+        for b, node in ((bench_bus, bench_node), (target_bus, target)):
+            b.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in node.rx_ids])
 
     ended = "completed"
     error: str | None = None
@@ -188,14 +191,17 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         every = max(1, n // 200)
         if not wrapped:
             for k in range(n):
+                sent = manager.frames_sent
                 tick(k)
-                bpoll()          # references and parameters of sample k reach the bench before it samples
+                if manager.frames_sent != sent:
+                    bpoll()      # references and parameters of sample k reach the bench before it samples
                 sample(k)
                 tpoll()
                 ttick(k)
                 advance(k)
                 bpoll()
-                rpoll()
+                if not k & 31:
+                    rpoll()      # the recorder takes the frames every 32 samples (and at the end)
                 if k % every == 0:
                     bar.update(k)
         else:

@@ -23,6 +23,8 @@ from __future__ import annotations
 import cmath
 import math
 
+from fastpath import kernel_for
+from host.motor_kernel import motor_step
 from host.motor_params import MotorParams
 
 
@@ -72,6 +74,7 @@ class InductionMotor:
         T_s: float,
         n_sub: int = 1,
         w_m_fixed: float | None = None,
+        kernel: str = "auto",
     ) -> None:
         if not T_s > 0.0:
             raise ValueError(f"T_s must be positive, got {T_s}")
@@ -80,6 +83,8 @@ class InductionMotor:
         self.T_s = T_s
         self.n_sub = n_sub
         self._h = T_s / n_sub
+        # RK4 with the stick-slip logic: host.motor_kernel, compiled with the fast extra.
+        self._kernel, self.kernel = kernel_for(motor_step, kernel)
         self.i_s = 0j
         self.psi_R = 0j
         self.w_m = 0.0
@@ -87,6 +92,8 @@ class InductionMotor:
         self._w_m_fixed = w_m_fixed
         self.set_params(params)
         self.reset()
+        if self.kernel == "numba":      # compile (or load from the cache) now, not in the loop
+            self._kernel(0j, 0j, 0.0, 0.0, 0j, 0.0, 1.0, self._prm, self._cT, 1, self._h)
 
     # -- configuration --------------------------------------------------------
     def set_params(self, params: MotorParams) -> None:
@@ -101,6 +108,7 @@ class InductionMotor:
         self._cTJ = 1.5 * params.p / params.J     # T_e / J
         self._kF = params.F / params.J
         self._invJ = 1.0 / params.J
+        self._prm = (self._a11, self._a21, self._a22, self._f1, self._p, self._cTJ, self._kF, self._invJ)
         self._update_fixed()
 
     @property
@@ -200,112 +208,9 @@ class InductionMotor:
             self.psi_R = self._P21 * i0 + self._P22 * ps0 + self._G2 * u_s
             self.theta_m += self._dtheta_fixed
             return
-        h = self._h
-        if self.n_sub == 1:
-            self._substep(u_s, T_L, T_c, h)
-        else:
-            for _ in range(self.n_sub):
-                self._substep(u_s, T_L, T_c, h)
-
-    def _substep(self, u: complex, T_L: float, T_c: float, h: float) -> None:
-        """One RK4 substep with Karnopp stick-slip handling of T_c."""
-        if T_c <= 0.0:
-            self._rk4(h, u, T_L, 1.0)
-            return
-        w0 = self.w_m
-        if w0 == 0.0:
-            self._from_rest(u, T_L, T_c, h)
-            return
-        s = 1.0 if w0 > 0.0 else -1.0
-        i0 = self.i_s
-        ps0 = self.psi_R
-        th0 = self.theta_m
-        self._rk4(h, u, T_L + s * T_c, 1.0)
-        w1 = self.w_m
-        if w1 * s > 0.0:
-            return
-        # The speed reaches 0 within the substep: redo up to the (linearly
-        # interpolated) stop time, stop exactly, then apply the stick test.
-        t_stop = h * w0 / (w0 - w1)
-        self.i_s = i0
-        self.psi_R = ps0
-        self.w_m = w0
-        self.theta_m = th0
-        self._rk4(t_stop, u, T_L + s * T_c, 1.0)
-        self.w_m = 0.0
-        rest = h - t_stop
-        if rest > 0.0:
-            self._from_rest(u, T_L, T_c, rest)
-
-    def _from_rest(self, u: complex, T_L: float, T_c: float, h: float) -> None:
-        """Substep starting at w_m = 0: stick, or break away towards T_e - T_L."""
-        ps = self.psi_R
-        i = self.i_s
-        net = self._cT * (ps.real * i.imag - ps.imag * i.real) - T_L
-        if net > T_c:
-            s = 1.0
-        elif net < -T_c:
-            s = -1.0
-        else:
-            self._rk4(h, u, 0.0, 0.0)   # stuck: mechanics frozen, w = 0
-            return
-        th0 = self.theta_m
-        self._rk4(h, u, T_L + s * T_c, 1.0)
-        if self.w_m * s <= 0.0:         # the drive fell back below T_c: stuck
-            self.w_m = 0.0
-            self.theta_m = th0
-
-    def _rk4(self, h: float, u: complex, load: float, mech: float) -> None:
-        """Classical RK4 of (1), (2), (4) with a constant load torque ``load``
-        (T_L plus the signed Coulomb term); ``mech`` = 0 freezes w_m, theta_m."""
-        a11 = self._a11
-        a21 = self._a21
-        a22 = self._a22
-        f1 = self._f1
-        p = self._p
-        cTJ = self._cTJ * mech
-        kF = self._kF * mech
-        cL = load * self._invJ * mech
-        fu = f1 * u
-        hh = 0.5 * h
-        i0 = self.i_s
-        ps0 = self.psi_R
-        w0 = self.w_m
-        # k1
-        b = complex(a22, -p * w0)
-        bp = b * ps0
-        di1 = fu - a11 * i0 + f1 * bp
-        dp1 = a21 * i0 - bp
-        dw1 = cTJ * (ps0.real * i0.imag - ps0.imag * i0.real) - kF * w0 - cL
-        # k2
-        i = i0 + hh * di1
-        ps = ps0 + hh * dp1
-        w2 = w0 + hh * dw1
-        bp = complex(a22, -p * w2) * ps
-        di2 = fu - a11 * i + f1 * bp
-        dp2 = a21 * i - bp
-        dw2 = cTJ * (ps.real * i.imag - ps.imag * i.real) - kF * w2 - cL
-        # k3
-        i = i0 + hh * di2
-        ps = ps0 + hh * dp2
-        w3 = w0 + hh * dw2
-        bp = complex(a22, -p * w3) * ps
-        di3 = fu - a11 * i + f1 * bp
-        dp3 = a21 * i - bp
-        dw3 = cTJ * (ps.real * i.imag - ps.imag * i.real) - kF * w3 - cL
-        # k4
-        i = i0 + h * di3
-        ps = ps0 + h * dp3
-        w4 = w0 + h * dw3
-        bp = complex(a22, -p * w4) * ps
-        di4 = fu - a11 * i + f1 * bp
-        dp4 = a21 * i - bp
-        dw4 = cTJ * (ps.real * i.imag - ps.imag * i.real) - kF * w4 - cL
-        h6 = h / 6.0
-        self.i_s = i0 + h6 * (di1 + 2.0 * (di2 + di3) + di4)
-        self.psi_R = ps0 + h6 * (dp1 + 2.0 * (dp2 + dp3) + dp4)
-        self.w_m = w0 + h6 * (dw1 + 2.0 * (dw2 + dw3) + dw4)
-        self.theta_m += h6 * (w0 + 2.0 * (w2 + w3) + w4) * mech
+        self.i_s, self.psi_R, self.w_m, self.theta_m = self._kernel(
+            self.i_s, self.psi_R, self.w_m, self.theta_m, u_s, T_L, T_c, self._prm, self._cT,
+            self.n_sub, self._h)
 
     # -- inverter gates off ---------------------------------------------------
     def step_open(self, T_L: float = 0.0, T_c: float = 0.0) -> None:

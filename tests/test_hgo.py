@@ -76,22 +76,6 @@ def test_regularised_inverse_is_bounded_at_a_singular_point():
     assert np.all(np.isfinite(h0.correction([2.0, 0.0, 0.0, 0.0, 0.0], tuple(K)))) and h0.singular == 1
 
 
-@pytest.mark.parametrize("rho", [1e-6, 1e-3, 1e-1])
-def test_scalar_correction_is_the_numpy_form(rho):
-    """The unrolled Cholesky form that step() runs against the numpy normal equations, at
-    the test states, at the singular point and at random states: equal to rounding (relative
-    to the correction's size; the system's condition number is about 1/rho^2)."""
-    h = HighGainObserver(MODEL, T_S, regularization=rho)
-    rng = np.random.default_rng(7)
-    states = STATES + [list(rng.normal(0, [2, 2, 0.6, 0.6, 80])) for _ in range(200)]
-    for z in states:
-        K = tuple(np.array(h.G) * rng.normal(0, 0.5, 5))
-        ref = h.correction(z, K)
-        got = np.array(h.correction_scalar(z, K))
-        assert np.allclose(got, ref, rtol=0, atol=max(1e-9, 1e-9 / rho ** 2) * np.abs(ref).max()), z
-    assert h.correction_scalar([1.0, 0.0, float("nan"), 0.0, 0.0], (1.0,) * 5) == [0.0] * 5
-
-
 @pytest.fixture(scope="module")
 def fig3(tmp_path_factory):
     return run_experiment(load_experiment("hgo_fig3_4"), tmp_path_factory.mktemp("hgo"))

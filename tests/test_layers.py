@@ -23,7 +23,8 @@ def _imports(path: Path) -> set[str]:
 
 @pytest.mark.parametrize("package, forbidden", [("host", {"firmware_model", "hil"}),
                                                 ("firmware_model", {"host", "hil"}),
-                                                ("dbc", {"host", "firmware_model", "hil"})])
+                                                ("dbc", {"host", "firmware_model", "hil"}),
+                                                ("fastpath", {"host", "firmware_model", "hil", "dbc"})])
 def test_layers(package, forbidden):
     files = sorted((ROOT / package).rglob("*.py"))
     assert files

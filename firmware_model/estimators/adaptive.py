@@ -19,6 +19,7 @@ state and the fast estimation during transient"); defaults in ``docs/hgo.md``.
 
 from __future__ import annotations
 
+from firmware_model.estimators.kernels import adaptive_step, kernel_for
 from firmware_model.machine_model import MotorModel
 
 
@@ -27,9 +28,10 @@ class AdaptiveObserver:
     uses_speed_sensor = False
 
     def __init__(self, model: MotorModel, T_s: float, *, k: float = 1.2, K_p: float = 20.0,
-                 K_i: float = 2000.0, name: str | None = None) -> None:
+                 K_i: float = 2000.0, kernel: str = "auto", name: str | None = None) -> None:
         if not k >= 1.0 or K_p < 0 or K_i < 0:
             raise ValueError("adaptive: k must be >= 1 and K_p, K_i >= 0")
+        self._kernel, self.kernel = kernel_for(adaptive_step, kernel)
         self.T_s = T_s
         self.k = float(k)
         self.K_p = float(K_p)
@@ -38,11 +40,15 @@ class AdaptiveObserver:
             self.name = name
         self.set_model(model)
         self.reset()
+        if self.kernel == "numba":      # compile (or load from the cache) now, not in the first sample
+            self._kernel(0j, 0j, 0.0, 0.0, 0j, 0j, self._prm)
 
     def set_model(self, model: MotorModel) -> None:
         self.model = model
         self.a11, self.a21, self.a22, self.f1, self.p = model.a11, model.a21, model.a22, model.f1, model.p
         self.c0 = (self.k * self.k - 1.0) * (model.a11 - model.f1 * model.a21)
+        self._prm = (self.a11, self.a21, self.a22, self.f1, self.k - 1.0, self.c0, self.K_p, self.K_i,
+                     self.T_s)
 
     def reset(self) -> None:
         self.i = 0j
@@ -56,21 +62,9 @@ class AdaptiveObserver:
 
     def step(self, i_alpha: float, i_beta: float, u_alpha: float, u_beta: float,
              w_m_meas: float, theta_m_meas: float) -> None:
-        i_meas = complex(i_alpha, i_beta)
-        ih, psi, w, T = self.i, self.psi, self.w, self.T_s
-        self.innovation = abs(i_meas - ih)
-        self.w_m_hat = w / self.p
+        """Outputs of sample k, then the Euler step (:func:`~firmware_model.estimators.kernels.adaptive_step`)."""
+        psi = self.psi
+        self.w_m_hat = self.w / self.p
         self.psi_alpha, self.psi_beta = psi.real, psi.imag
-        lam = complex(self.a22, -w)
-        km1 = self.k - 1.0
-        g1 = -km1 * (self.a11 + lam)
-        g2 = (km1 * (self.a11 + lam) - self.c0) / self.f1
-        e_obs = ih - i_meas
-        di = -self.a11 * ih + self.f1 * (lam * psi + complex(u_alpha, u_beta)) + g1 * e_obs
-        dpsi = self.a21 * ih - lam * psi + g2 * e_obs
-        e = -e_obs
-        eps = e.real * psi.imag - e.imag * psi.real
-        self.I += T * self.K_i * eps
-        self.w = self.K_p * eps + self.I
-        self.i = ih + T * di
-        self.psi = psi + T * dpsi
+        self.i, self.psi, self.w, self.I, self.innovation = self._kernel(
+            self.i, psi, self.w, self.I, complex(i_alpha, i_beta), complex(u_alpha, u_beta), self._prm)

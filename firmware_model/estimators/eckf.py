@@ -28,7 +28,9 @@ Two forms of the same arithmetic (option ``form``):
   unrolled in scalar Python. P = F P F^H + Q and P - L H P keep P Hermitian, so the lower
   triangle is the conjugate of the upper and the diagonal is real; the third row of F_k is
   (0, 0, 1), so half of the products of F P F^H are copies. It agrees with the dense form to
-  rounding (``tests/test_eckf.py``) at about 40 % of its cost (``benchmarks/suite.py``).
+  rounding (``tests/test_eckf.py``) at about 40 % of its cost (``benchmarks/suite.py``). Its
+  arithmetic is :func:`~firmware_model.estimators.kernels.eckf_step`: scalar Python, or
+  compiled with the ``fast`` extra (option ``kernel``).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+from firmware_model.estimators.kernels import eckf_step, kernel_for
 from firmware_model.machine_model import MotorModel
 
 J = 1j
@@ -93,13 +96,15 @@ class ECKF:
 
     def __init__(self, model: MotorModel, T_s: float, *, Q: Sequence[float] = (1.0, 1e-3, 10.0),
                  R: float = 1.0, P0: Sequence[float] = (1.0, 1.0, 1.0), speed_projection: bool = True,
-                 form: str = "hermitian", name: str | None = None) -> None:
+                 form: str = "hermitian", kernel: str = "auto", name: str | None = None) -> None:
         if len(Q) != 3 or len(P0) != 3 or min(Q) < 0 or min(P0) < 0 or not R > 0:
             raise ValueError("eckf: Q and P0 need 3 non-negative entries and R must be > 0")
         if form not in ("hermitian", "dense"):
             raise ValueError(f"eckf: form must be 'hermitian' or 'dense', not {form!r}")
         self.form = form
+        self._kernel, self.kernel = kernel_for(eckf_step, kernel)
         if form == "dense":
+            self.kernel = "python"
             self.step = self._step_dense     # type: ignore[method-assign]
         self.T_s = T_s
         self.Q = tuple(float(q) for q in Q)
@@ -110,12 +115,15 @@ class ECKF:
             self.name = name
         self.set_model(model)
         self.reset()
+        if self.kernel == "numba":      # compile (or load from the cache) now, not in the first sample
+            self._kernel(0j, 0j, 0j, 1.0, 1.0, 1.0, 0j, 0j, 0j, 0j, 0j, self._prm, 0.0)
 
     def set_model(self, model: MotorModel) -> None:
         T = self.T_s
         self.model = model
         self.p = model.p
         self.c = (1.0 - model.a11 * T, model.f1 * T, model.a22, model.a21 * T, T)
+        self._prm = (self.R, *self.c, *self.Q, float(model.p), 1.0 if self.speed_projection else 0.0)
 
     def reset(self) -> None:
         """x_0|0 = 0 (the paper's initialization), P_0|0 = diag(P0); the first sample
@@ -157,60 +165,17 @@ class ECKF:
 
     def step(self, i_alpha: float, i_beta: float, u_alpha: float, u_beta: float,
              w_m_meas: float, theta_m_meas: float) -> None:
-        """Eqs. (26)-(28) then (24)-(25) on the upper triangle of P (see the module doc)."""
+        """Eqs. (26)-(28) then (24)-(25) on the upper triangle of P (see the module doc), by
+        :func:`~firmware_model.estimators.kernels.eckf_step`."""
         x = self.x
-        x1, x2, x3 = x
         p00, p11, p22, p01, p02, p12 = self._Ph
-        # -- measurement update (26)-(28): L = P H^T / (p00 + R), P -= L P[0, :]
-        e = complex(i_alpha, i_beta) - x1
-        self.innovation = abs(e)
-        inv_s = 1.0 / (p00 + self.R)
-        L0 = p00 * inv_s
-        c01, c02 = p01.conjugate(), p02.conjugate()
-        L1 = c01 * inv_s
-        L2 = c02 * inv_s
-        x1 = x1 + L0 * e
-        x2 = x2 + L1 * e
-        x3 = x3 + L2 * e
-        p11 = p11 - (L1 * p01).real
-        p12 = p12 - L1 * p02
-        p22 = p22 - (L2 * p02).real
-        p01 = p01 - L0 * p01
-        p02 = p02 - L0 * p02
-        p00 = p00 - L0 * p00
-        if self.speed_projection:
-            x3 = complex(x3.real, 0.0)
-        self.i_hat = x1
-        self.psi_alpha, self.psi_beta = x2.real, x2.imag
-        self.w_m_hat = x3.real / self.p
-        # -- time update (24)-(25): F = [[a, b, c], [d, ee, f], [0, 0, 1]], P = F P F^H + Q
-        a, f1t, a22, d, T = self.c
-        eta = a22 - 1j * x3
-        b = f1t * eta
-        c = -1j * f1t * x2
-        ee = 1.0 - T * eta
-        f = 1j * T * x2
-        c01, c02, c12 = p01.conjugate(), p02.conjugate(), p12.conjugate()
-        fp00 = a * p00 + b * c01 + c * c02
-        fp01 = a * p01 + b * p11 + c * c12
-        fp02 = a * p02 + b * p12 + c * p22
-        fp10 = d * p00 + ee * c01 + f * c02
-        fp11 = d * p01 + ee * p11 + f * c12
-        fp12 = d * p02 + ee * p12 + f * p22
-        cb, cc, cee, cf = b.conjugate(), c.conjugate(), ee.conjugate(), f.conjugate()
-        Q = self.Q
-        n00 = (fp00 * a + fp01 * cb + fp02 * cc).real + Q[0]
-        n01 = fp00 * d + fp01 * cee + fp02 * cf
-        n11 = (fp10 * d + fp11 * cee + fp12 * cf).real + Q[1]
-        self._Ph = (n00, n11, p22 + Q[2], n01, fp02, fp12)
-        x[0] = a * x1 + b * x2 + f1t * complex(u_alpha, u_beta)
-        x[1] = d * x1 + ee * x2
-        x[2] = x3
-        # Remark 2.4 watch: |Im P| against the largest |Re P| (the diagonal is real).
-        big = max(abs(n00), abs(n11), abs(p22 + Q[2]), abs(n01.real), abs(fp02.real), abs(fp12.real))
-        im = max(abs(n01.imag), abs(fp02.imag), abs(fp12.imag))
-        if big > 0.0 and im > self.max_imag_P * big:
-            self.max_imag_P = im / big
+        (x1, x2, x3, p00, p11, p22, p01, p02, p12, self.i_hat, psi, self.w_m_hat,
+         self.innovation, self.max_imag_P) = self._kernel(
+            x[0], x[1], x[2], p00, p11, p22, p01, p02, p12, complex(i_alpha, i_beta),
+            complex(u_alpha, u_beta), self._prm, self.max_imag_P)
+        self.psi_alpha, self.psi_beta = psi.real, psi.imag
+        self._Ph = (p00, p11, p22, p01, p02, p12)
+        x[0], x[1], x[2] = x1, x2, x3
 
     def _watch_imag(self, P: list[list[complex]]) -> None:
         big = im = 0.0

@@ -28,6 +28,10 @@ correction is bounded by ||W K|| / (2 lam) at a singular point. Measured on the 
 profile (docs/hgo.md): rho = 0 gives speed errors up to 85 rad/s, 1e-6 up to 2.2 rad/s,
 1e-4 0.26 rad/s, 1e-3 0.07 rad/s, 1e-2 0.10 rad/s with a larger bias: 1e-3 is the default.
 
+The per-sample arithmetic for rho > 0 is :func:`~firmware_model.estimators.kernels.hgo_step`
+(scalar Python, or compiled with the ``fast`` extra: option ``kernel``), checked against
+:meth:`HighGainObserver.step_reference` (the numpy form) in ``tests/test_kernels.py``.
+
 Discretization: forward Euler at the board's rate with ``n_sub`` sub-steps holding the
 measurement and the voltage (default 1; the error dynamics are ~theta = 20 1/s, far below
 4 kHz, the model's fastest pole is gamma = 374 1/s: gamma T_s = 0.09).
@@ -39,6 +43,7 @@ import math
 
 import numpy as np
 
+from firmware_model.estimators.kernels import hgo_step, kernel_for
 from firmware_model.machine_model import MotorModel
 
 
@@ -47,9 +52,11 @@ class HighGainObserver:
     uses_speed_sensor = False
 
     def __init__(self, model: MotorModel, T_s: float, *, theta: float = 20.0,
-                 regularization: float = 1e-3, n_sub: int = 1, name: str | None = None) -> None:
+                 regularization: float = 1e-3, n_sub: int = 1, kernel: str = "auto",
+                 name: str | None = None) -> None:
         if not theta > 0 or regularization < 0 or int(n_sub) < 1:
             raise ValueError("hgo: theta must be > 0, regularization >= 0, n_sub >= 1")
+        self._kernel, self.kernel = kernel_for(hgo_step, kernel)
         self.T_s = T_s
         self.theta = float(theta)
         self.rho = float(regularization)
@@ -60,6 +67,8 @@ class HighGainObserver:
         self.G = (3 * th, 3 * th * th, th ** 3, 2 * th, th * th)
         self.set_model(model)
         self.reset()
+        if self.kernel == "numba" and self.rho > 0.0:   # compile (or load the cache) now, not in the loop
+            self._kernel(1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._prm, self.n_sub)
 
     def set_model(self, model: MotorModel) -> None:
         """Paper's parameters (Table I) from the inverse-Gamma model with L_r = L_s."""
@@ -75,6 +84,8 @@ class HighGainObserver:
         self.mu = 3.0 * model.p * self.L_m / (2.0 * model.J * self.L_r)
         self.kF = model.F / model.J
         self.k_psi = self.L_m / self.L_r                 # psi_R = (L_m/L_r) Phi_r
+        self._prm = (self.alpha, self.beta, self.gamma, float(self.p), self.mu, self.kF, self.L_m,
+                     1.0 / self.sigma, self.rho, *self.G, self.T_s / self.n_sub)
 
     def reset(self) -> None:
         self.z = [0.0, 0.0, 0.0, 0.0, 0.0]
@@ -124,80 +135,9 @@ class HighGainObserver:
         row3[3] += bp * f5           # d(P_q)/dzeta . f5
         return [[1.0, 0.0, 0.0, 0.0, 0.0], list(df1), row3, [0.0, 1.0, 0.0, 0.0, 0.0], list(df2)]
 
-    def correction_scalar(self, z: list[float], K: tuple[float, ...]) -> list[float]:
-        """:meth:`correction` for rho > 0 in scalar Python (what :meth:`step` runs): the same
-        row scaling and Tikhonov normal equations, formed from the structure of dx/dzeta
-        (rows 1 and 4 are unit vectors, rows 2 and 5 each have one structural zero) and solved
-        by an unrolled Cholesky factorisation of the 5x5 SPD matrix A^T A + lam^2 I. Equal to
-        the numpy form to rounding (``tests/test_hgo.py``); about a quarter of its cost."""
-        J = self.jacobian(z)
-        r1, r2, r4 = J[1], J[2], J[4]
-        if not all(map(math.isfinite, r1 + r2 + r4)):
-            return [0.0, 0.0, 0.0, 0.0, 0.0]        # a diverged state: no correction
-        m1 = max(abs(r1[0]), abs(r1[2]), abs(r1[3]), abs(r1[4]))
-        m2 = max(abs(r2[0]), abs(r2[1]), abs(r2[2]), abs(r2[3]), abs(r2[4]))
-        m4 = max(abs(r4[1]), abs(r4[2]), abs(r4[3]), abs(r4[4]))
-        w1 = 1.0 / max(m1, 1e-300)
-        w2 = 1.0 / max(m2, 1e-300)
-        w4 = 1.0 / max(m4, 1e-300)
-        a0, a2, a3, a4 = r1[0] * w1, r1[2] * w1, r1[3] * w1, r1[4] * w1          # row 2 (a1 = 0)
-        b0, b1, b2, b3, b4 = r2[0] * w2, r2[1] * w2, r2[2] * w2, r2[3] * w2, r2[4] * w2
-        c1, c2, c3, c4 = r4[1] * w4, r4[2] * w4, r4[3] * w4, r4[4] * w4          # row 5 (c0 = 0)
-        k0, k1, k2, k3, k4 = K[0], K[1] * w1, K[2] * w2, K[3], K[4] * w4
-        rho = self.rho
-        lam2 = rho * rho * (2.0 + a0 * a0 + a2 * a2 + a3 * a3 + a4 * a4
-                            + b0 * b0 + b1 * b1 + b2 * b2 + b3 * b3 + b4 * b4
-                            + c1 * c1 + c2 * c2 + c3 * c3 + c4 * c4)
-        # M = A^T A + lam^2 I (upper triangle), v = A^T (W K)
-        m00 = 1.0 + a0 * a0 + b0 * b0 + lam2
-        m01 = b0 * b1
-        m02 = a0 * a2 + b0 * b2
-        m03 = a0 * a3 + b0 * b3
-        m04 = a0 * a4 + b0 * b4
-        m11 = 1.0 + b1 * b1 + c1 * c1 + lam2
-        m12 = b1 * b2 + c1 * c2
-        m13 = b1 * b3 + c1 * c3
-        m14 = b1 * b4 + c1 * c4
-        m22 = a2 * a2 + b2 * b2 + c2 * c2 + lam2
-        m23 = a2 * a3 + b2 * b3 + c2 * c3
-        m24 = a2 * a4 + b2 * b4 + c2 * c4
-        m33 = a3 * a3 + b3 * b3 + c3 * c3 + lam2
-        m34 = a3 * a4 + b3 * b4 + c3 * c4
-        m44 = a4 * a4 + b4 * b4 + c4 * c4 + lam2
-        v0 = k0 + a0 * k1 + b0 * k2
-        v1 = k3 + b1 * k2 + c1 * k4
-        v2 = a2 * k1 + b2 * k2 + c2 * k4
-        v3 = a3 * k1 + b3 * k2 + c3 * k4
-        v4 = a4 * k1 + b4 * k2 + c4 * k4
-        # Cholesky M = L L^T, then L y = v, L^T x = y
-        sqrt = math.sqrt
-        l00 = sqrt(m00)
-        l10, l20, l30, l40 = m01 / l00, m02 / l00, m03 / l00, m04 / l00
-        l11 = sqrt(m11 - l10 * l10)
-        l21 = (m12 - l20 * l10) / l11
-        l31 = (m13 - l30 * l10) / l11
-        l41 = (m14 - l40 * l10) / l11
-        l22 = sqrt(m22 - l20 * l20 - l21 * l21)
-        l32 = (m23 - l30 * l20 - l31 * l21) / l22
-        l42 = (m24 - l40 * l20 - l41 * l21) / l22
-        l33 = sqrt(m33 - l30 * l30 - l31 * l31 - l32 * l32)
-        l43 = (m34 - l40 * l30 - l41 * l31 - l42 * l32) / l33
-        l44 = sqrt(m44 - l40 * l40 - l41 * l41 - l42 * l42 - l43 * l43)
-        y0 = v0 / l00
-        y1 = (v1 - l10 * y0) / l11
-        y2 = (v2 - l20 * y0 - l21 * y1) / l22
-        y3 = (v3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
-        y4 = (v4 - l40 * y0 - l41 * y1 - l42 * y2 - l43 * y3) / l44
-        x4 = y4 / l44
-        x3 = (y3 - l43 * x4) / l33
-        x2 = (y2 - l32 * x3 - l42 * x4) / l22
-        x1 = (y1 - l21 * x2 - l31 * x3 - l41 * x4) / l11
-        x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3 - l40 * x4) / l00
-        return [x0, x1, x2, x3, x4]
-
     def correction(self, z: list[float], K: tuple[float, ...]) -> np.ndarray:
-        """(dx/dzeta)^-1 K, regularised as in the module docstring (numpy: the reference form,
-        and the one for rho = 0)."""
+        """(dx/dzeta)^-1 K, regularised as in the module docstring (numpy: the reference form
+        of :func:`~firmware_model.estimators.kernels.hgo_step`, and the one for rho = 0)."""
         J = np.array(self.jacobian(z))
         if not np.isfinite(J).all():      # a diverged state (the plain inverse): no correction
             return np.zeros(5)
@@ -214,9 +154,6 @@ class HighGainObserver:
         At = A.T
         return np.linalg.solve(At @ A + lam2 * np.eye(5), At @ b)
 
-    def _correction_list(self, z: list[float], K: tuple[float, ...]) -> list[float]:
-        return self.correction(z, K).tolist()
-
     # -- the plug-in step ------------------------------------------------------------------------
     def step(self, i_alpha: float, i_beta: float, u_alpha: float, u_beta: float,
              w_m_meas: float, theta_m_meas: float) -> None:
@@ -225,18 +162,28 @@ class HighGainObserver:
         self.w_m_hat = z[4]
         k = self.k_psi
         self.psi_alpha, self.psi_beta = k * z[2], k * z[3]
+        if self.rho > 0.0:
+            z = list(self._kernel(z[0], z[1], z[2], z[3], z[4], i_alpha, i_beta, u_alpha, u_beta,
+                                  self._prm, self.n_sub))
+        else:
+            self.step_reference(z, i_alpha, i_beta, u_alpha, u_beta)
+        self.z = z
+        if not all(map(math.isfinite, z)):
+            self.reset()        # diverged (a singular, unregularised inverse): restart from zero
+
+    def step_reference(self, z: list[float], i_alpha: float, i_beta: float, u_alpha: float,
+                       u_beta: float) -> None:
+        """The ``n_sub`` Euler sub-steps of (12) in place on ``z``, with the numpy
+        :meth:`correction` (what rho = 0 runs; the reference of the kernel)."""
         h = self.T_s / self.n_sub
         inv_sigma = 1.0 / self.sigma
         G = self.G
-        correction = self.correction_scalar if self.rho > 0.0 else self._correction_list
         for _ in range(self.n_sub):
             e1, e2 = i_alpha - z[0], i_beta - z[1]
-            dz = correction(z, (G[0] * e1, G[1] * e1, G[2] * e1, G[3] * e2, G[4] * e2))
+            dz = self.correction(z, (G[0] * e1, G[1] * e1, G[2] * e1, G[3] * e2, G[4] * e2)).tolist()
             f = self.drift(z)
             z[0] += h * (f[0] + inv_sigma * u_alpha + dz[0])
             z[1] += h * (f[1] + inv_sigma * u_beta + dz[1])
             z[2] += h * (f[2] + dz[2])
             z[3] += h * (f[3] + dz[3])
             z[4] += h * (f[4] + dz[4])
-        if not all(map(math.isfinite, z)):
-            self.reset()        # diverged (a singular, unregularised inverse): restart from zero
