@@ -88,11 +88,20 @@ class BatchBLFWriter(can.BLFWriter):
         obj["fd_flags"] = _blf.EDL | np.where(brs, _blf.BRS, 0) | np.where(esi, _blf.ESI, 0)
         if data is None:
             data = list(map(_DATA, msgs))
-        obj["valid_bytes"] = np.fromiter(map(len, data), dtype=np.int64, count=m)
+        size = np.fromiter(map(len, data), dtype=np.int64, count=m)
+        obj["valid_bytes"] = size
         dlc = np.fromiter(map(_DLC, msgs), dtype=np.int64, count=m)
         obj["dlc"] = _LEN2DLC[np.minimum(dlc, 64)]
-        obj["data"] = np.frombuffer(b"".join([d.ljust(64, b"\0") for d in data]),
-                                    dtype=np.uint8).reshape(m, 64)
+        payload = obj["data"]
+        lo, hi = int(size.min()), int(size.max())
+        if lo == hi:            # one payload size (the usual batch of one frame ID)
+            payload[:, :lo] = np.frombuffer(b"".join(data), dtype=np.uint8).reshape(m, lo)
+        else:                   # a few sizes: one block each
+            for n in np.unique(size).tolist():
+                idx = np.flatnonzero(size == n)
+                if n:
+                    payload[idx, :n] = np.frombuffer(b"".join([data[i] for i in idx.tolist()]),
+                                                     dtype=np.uint8).reshape(len(idx), n)
         self._buffer.append(obj.tobytes())
         self._buffer_size += m * _FD_OBJ.itemsize
         self.object_count += m

@@ -41,9 +41,9 @@ class AveragedInverter:
         """u_s = (2/3)(u_a + a u_b + a^2 u_c) with u_x = clamp(d_x) u_dc."""
         lo = self.d_min
         hi = self.d_max
-        d_a = min(max(d_a, lo), hi)
-        d_b = min(max(d_b, lo), hi)
-        d_c = min(max(d_c, lo), hi)
+        d_a = lo if d_a < lo else (hi if d_a > hi else d_a)     # clamp (NaN passes, as min/max)
+        d_b = lo if d_b < lo else (hi if d_b > hi else d_b)
+        d_c = lo if d_c < lo else (hi if d_c > hi else d_c)
         u_dc = self.u_dc
         # Re: (2/3)(u_a - (u_b + u_c)/2); Im: (2/3)(sqrt(3)/2)(u_b - u_c)
         return complex(

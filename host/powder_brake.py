@@ -82,9 +82,10 @@ class PowderBrake:
 
     def step(self, T_cmd: float) -> float:
         """Advance one T_s with T_cmd (N m, clamped to [0, T_max]) held; return T_c."""
-        T_cmd = min(max(T_cmd, 0.0), self.T_max)
+        T_max = self.T_max
+        T_cmd = 0.0 if T_cmd < 0.0 else (T_max if T_cmd > T_max else T_cmd)
         i0 = self.i_coil
         self.i_coil = self._e1 * i0 + self._b1 * T_cmd
         T = self._gk * i0 + self._e2 * self.T_brake + self._b2 * T_cmd
-        self.T_brake = max(T, 0.0)
+        self.T_brake = 0.0 if T < 0.0 else T
         return self.T_drag + self.T_brake

@@ -1,0 +1,146 @@
+"""Performance as ratios measured in the same run, never absolute times (issue 8).
+
+Each figure is the best of a few repetitions, and each threshold sits well inside the ratio
+measured on the project's 2-core machine (in the comments), so that a loaded CI machine does
+not fail them while a regression of the fast paths does. ``benchmarks/suite.py`` has the
+figures themselves.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import can
+import pytest
+
+import fastpath
+from firmware_model.estimators.eckf import ECKF
+from firmware_model.estimators.ekf5 import EKF5
+from firmware_model.estimators.hgo import HighGainObserver
+from hil import load_experiment
+from hil.blf_batch import BatchBLFWriter
+from hil.build import firmware_model_of
+from hil.rig import run_experiment
+from host.motor_params import get_motor
+
+ALONGE = firmware_model_of(get_motor("alonge2014"), {})
+WANG = firmware_model_of(get_motor("wang2016"), {})
+
+
+def _best(fn, repeat: int = 3) -> float:
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _steps(est, n: int = 3000):
+    def run():
+        step = est.step
+        for k in range(n):
+            c, s = math.cos(0.02 * k), math.sin(0.02 * k)
+            step(2.0 * c, 2.0 * s, 200.0 * c, 200.0 * s, 0.0, 0.0)
+    return run
+
+
+def test_batched_blf_writer_beats_the_stock_writer():
+    """BatchBLFWriter against can.BLFWriter on the same 20000 frames, without compression (the
+    writers' own work; zlib is the same for both): measured ~4x. With the rig's level 1, 1.9x."""
+    r = random.Random(2)
+    msgs = [can.Message(timestamp=1e-4 * k, arbitration_id=0x80 + (k % 4) * 16, data=r.randbytes(16),
+                        is_fd=True, bitrate_switch=True, check=False) for k in range(20000)]
+    with tempfile.TemporaryDirectory() as tmp:
+        def stock():
+            w = can.BLFWriter(Path(tmp) / "a.blf", compression_level=0)
+            for m in msgs:
+                w.on_message_received(m)
+            w.stop()
+
+        def batched():
+            w = BatchBLFWriter(Path(tmp) / "b.blf", compression_level=0)
+            for i in range(0, len(msgs), 4096):
+                w.write_batch(msgs[i:i + 4096])
+            w.stop()
+        assert _best(stock) / _best(batched) > 2.0
+
+
+def test_in_process_bus_beats_pythons_can_stock_virtual_bus():
+    """The whole rig on hil_virtual against python-can's stock virtual bus, same run (~2x)."""
+    exp = load_experiment("eckf_sensored_step").truncated(0.3)
+    walls = {}
+    for iface in ("hil_virtual", "virtual"):
+        best = math.inf
+        for _ in range(2):
+            with tempfile.TemporaryDirectory() as tmp:
+                best = min(best, run_experiment(exp, tmp, interface=iface).metrics["wall_time_s"])
+        walls[iface] = best
+    assert walls["virtual"] / walls["hil_virtual"] > 1.4
+
+
+def test_eckf_forms_and_the_ekf5():
+    """The Hermitian ECKF against its dense form (~2.4x), the dense ECKF against the EKF5 (the
+    paper's 35 % claim, ~2.6x here), on the Python kernels."""
+    herm = _best(_steps(ECKF(ALONGE, 1e-4, kernel="python")))
+    dense = _best(_steps(ECKF(ALONGE, 1e-4, form="dense")))
+    ekf5 = _best(_steps(EKF5(ALONGE, 1e-4)))
+    assert dense / herm > 1.4
+    assert ekf5 / dense > 1.5
+
+
+def test_hgo_kernel_beats_the_numpy_form():
+    """The scalar HGO kernel against the numpy normal equations, both in Python (~4x)."""
+    fast = HighGainObserver(WANG, 2.5e-4, kernel="python")
+    ref = HighGainObserver(WANG, 2.5e-4, kernel="python")
+    ref.step = lambda i_a, i_b, u_a, u_b, *_: ref.step_reference(ref.z, i_a, i_b, u_a, u_b)
+    assert _best(_steps(ref, 1500)) / _best(_steps(fast, 1500)) > 2.0
+
+
+@pytest.mark.skipif(not fastpath.numba_available(), reason="numba not installed (the fast extra)")
+def test_compiled_kernels_beat_the_python_kernels():
+    """numba against CPython on the same kernel source (HGO ~4x, ECKF ~3x)."""
+    for make in (lambda k: HighGainObserver(WANG, 2.5e-4, kernel=k), lambda k: ECKF(ALONGE, 1e-4, kernel=k)):
+        assert _best(_steps(make("python"))) / _best(_steps(make("numba"))) > 1.8
+
+
+def test_the_rig_costs_a_bounded_multiple_of_the_bare_algorithms(monkeypatch):
+    """Bus, codec, E2E and logging on top of the same plant and firmware objects (the plain
+    loop of benchmarks/realtime.py): measured 2.0-2.5x on the Python kernels (5x before issue 8)."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from realtime import plain_loop
+    monkeypatch.setenv("HIL_KERNELS", "python")
+    exp = load_experiment("eckf_sensored_step").truncated(0.4)
+    plain = min(plain_loop(exp) for _ in range(3))
+    rig = math.inf
+    for _ in range(3):
+        with tempfile.TemporaryDirectory() as tmp:
+            rig = min(rig, run_experiment(exp, tmp).metrics["wall_time_s"])
+    assert rig / plain < 3.5
+
+
+def test_cost_is_linear_and_memory_flat_in_the_run_length():
+    """0.4 s against 1.6 s of the ECKF bench: the loop's wall time scales with the samples
+    (ratio ~4) and the peak of Python's heap (tracemalloc: numpy's buffers included) does not
+    grow with them (the decoded rows are on disk; measured x1.0-1.1, x1.9 before issue 8)."""
+    exp = load_experiment("eckf_exp_fig7")
+    walls, peaks = [], []
+    for d in (0.4, 1.6):
+        best = math.inf
+        for _ in range(2):
+            with tempfile.TemporaryDirectory() as tmp:
+                best = min(best, run_experiment(exp.truncated(d), tmp).metrics["wall_time_s"])
+        walls.append(best)
+        with tempfile.TemporaryDirectory() as tmp:
+            tracemalloc.start()
+            run_experiment(exp.truncated(d), tmp)
+            peaks.append(tracemalloc.get_traced_memory()[1])
+            tracemalloc.stop()
+    assert 2.8 < walls[1] / walls[0] < 5.5
+    assert peaks[1] / peaks[0] < 1.35
