@@ -72,10 +72,10 @@ def machine() -> dict:
 
 
 def _kernels_available() -> list[str]:
-    try:
-        from fastpath import numba_available
-    except ImportError:      # an older checkout: no kernels
-        return ["python"]
+    import importlib.util
+    if importlib.util.find_spec("firmware_model.estimators.kernels") is None:
+        return ["python"]    # an older checkout: no kernels
+    from fastpath import numba_available
     return ["numba", "python"] if numba_available() else ["python"]
 
 
@@ -250,7 +250,10 @@ def section_estimators(n: int = 20000) -> list[dict]:
             except (TypeError, ValueError):
                 if kernel != "python":
                     continue
-                e = make_estimator(name, model, T_s, **opts)     # an older checkout: no kernel option
+                try:             # an older checkout: no kernel option (and a dense-only ECKF)
+                    e = make_estimator(name, model, T_s, **opts)
+                except (TypeError, ValueError):
+                    continue
             used = getattr(e, "kernel", "python")
             if used != kernel:
                 continue
@@ -285,16 +288,26 @@ _CHILD = """
 import json, os, resource, sys, tempfile, time
 sys.path.insert(0, {here!r})
 from suite import _exp
-from hil.rig import run_experiment
+import hil.rig as rig
+loop = {{}}
+write_results = rig.write_results
+def _write_results(*a, **k):     # the peak so far: the sample loop's, before the results
+    loop["rss"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    t0 = time.perf_counter()
+    out = write_results(*a, **k)
+    loop["results_s"] = time.perf_counter() - t0
+    return out
+rig.write_results = _write_results
 exp = _exp({bench!r}, {dur!r})
 with tempfile.TemporaryDirectory() as tmp:
-    r = run_experiment(exp, tmp)
+    r = rig.run_experiment(exp, tmp)
     size = os.path.getsize(r.trace)
     sig = os.path.getsize(r.signals_path)
 rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 print("SUITE " + json.dumps({{"sim_s": r.metrics["sim_time_s"], "wall_s": r.metrics["wall_time_s"],
       "rtf": r.metrics["real_time_factor"], "peak_rss_bytes": rss, "trace_bytes": size,
-      "signals_bytes": sig, "frames": r.metrics["nodes"]["recorder"]["frames"]}}))
+      "signals_bytes": sig, "frames": r.metrics["nodes"]["recorder"]["frames"],
+      "loop_peak_rss_bytes": loop["rss"], "results_s": loop["results_s"]}}))
 """
 
 
@@ -302,8 +315,9 @@ def section_scaling(durations: tuple[float, ...], bench: str = "eckf") -> list[d
     rows = []
     for d in durations:
         code = _CHILD.format(here=str(HERE), bench=bench, dur=float(d))
-        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False,
-                           env=dict(os.environ))
+        with tempfile.TemporaryDirectory() as cwd:     # not the checkout: PYTHONPATH decides
+            p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False,
+                               env=dict(os.environ), cwd=cwd)
         line = next((x for x in p.stdout.splitlines() if x.startswith("SUITE ")), None)
         if line is None:
             rows.append({"sim_s": d, "failed": (p.stderr or p.stdout).strip().splitlines()[-1:]})
@@ -318,6 +332,7 @@ def section_scaling(durations: tuple[float, ...], bench: str = "eckf") -> list[d
     for r in ok:
         r["cost_vs_first"] = r["wall_per_sim_s"] / ok[0]["wall_per_sim_s"]
         r["rss_vs_first"] = r["peak_rss_bytes"] / ok[0]["peak_rss_bytes"]
+        r["loop_rss_vs_first"] = r["loop_peak_rss_bytes"] / ok[0]["loop_peak_rss_bytes"]
     return rows
 
 
@@ -406,10 +421,12 @@ def print_tables(res: dict) -> None:
             if "failed" in r:
                 print(f"  {r['sim_s']:5.0f} s: failed: {r['failed']}")
                 continue
-            print(f"  {r['sim_s']:5.0f} s sim: wall {r['wall_s']:7.2f} s, RTF {r['rtf']:.2f}, "
-                  f"cost x{r.get('cost_vs_first', 1):.2f}, peak RSS {r['peak_rss_bytes'] / 2**20:6.1f} MiB "
-                  f"(x{r.get('rss_vs_first', 1):.2f}), trace {r['trace_bytes_per_sim_min'] / 1e6:.1f} MB "
-                  f"and signals {r['signals_bytes_per_sim_min'] / 1e6:.1f} MB per sim. minute")
+            print(f"  {r['sim_s']:5g} s sim: loop {r['wall_s']:6.2f} s (RTF {r['rtf']:.2f}, cost per sim. s "
+                  f"x{r.get('cost_vs_first', 1):.2f}), results {r['results_s']:5.2f} s; peak RSS: loop "
+                  f"{r['loop_peak_rss_bytes'] / 2**20:5.1f} MiB (x{r.get('loop_rss_vs_first', 1):.2f}), "
+                  f"all {r['peak_rss_bytes'] / 2**20:5.1f} MiB (x{r.get('rss_vs_first', 1):.2f}); per sim. "
+                  f"minute: trace {r['trace_bytes_per_sim_min'] / 1e6:.1f} MB, "
+                  f"signals {r['signals_bytes_per_sim_min'] / 1e6:.0f} MB")
     if "peers" in res:
         p = res["peers"]
         rig = p["rig"]

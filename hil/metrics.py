@@ -98,12 +98,14 @@ def transients(sig: Mapping[str, np.ndarray], slots: Iterable[str], band: float)
     ch = np.flatnonzero(np.diff(ref) != 0) + 1
     ends = [*ch[1:], len(t)] if len(ch) else []
     out = []
+    true = sig["Tru_Speed"]
+    est = {w: sig[w] for w, _ in SLOT_COLUMNS if w in sig}     # each column once (a lazy table)
     for a, b in zip(ch, ends, strict=True):
         row: dict = {"t": float(t[a]), "from": float(ref[a - 1]), "to": float(ref[a])}
         for name, (w, _) in zip(slots, SLOT_COLUMNS, strict=False):
-            if w not in sig:
+            if w not in est:
                 continue
-            bad = np.flatnonzero(np.abs(sig["Tru_Speed"][a:b] - sig[w][a:b]) > band)
+            bad = np.flatnonzero(np.abs(true[a:b] - est[w][a:b]) > band)
             if bad.size == 0:
                 row[name] = 0.0
             elif bad[-1] == b - a - 1:

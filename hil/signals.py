@@ -13,6 +13,7 @@ CSV, MATLAB .mat, Parquet (needs pyarrow, the ``parquet`` extra) or MF4 (needs a
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -36,7 +37,9 @@ class SignalTable(Mapping):
     """The signal table as a read-only mapping name -> column, each column built when asked
     for (and not kept), from the per-message tables (``(names, rows)`` with rows a 2-D array or
     a :class:`~hil.columns.ColumnTable`). Writing it or computing metrics therefore holds a
-    few columns at a time, never the whole table."""
+    few columns at a time, never the whole table (the last :attr:`CACHED` built are kept)."""
+
+    CACHED = 4
 
     def __init__(self, tables: Mapping[str, tuple[tuple[str, ...], Any]], T_s: float,
                  n_samples: int, calibration: dict[str, float] | None = None) -> None:
@@ -58,7 +61,8 @@ class SignalTable(Mapping):
                              ("Meas_Torque", "Meas_TorqueAdc"), ("Meas_Vdc", "Meas_VdcAdc")):
                 self._derived[out] = (src,)
         self._keys = ("t", "k", *self._where, *self._derived)
-        self._index_cache: tuple[str, np.ndarray, np.ndarray, Any] | None = None
+        self._index: dict[str, tuple[np.ndarray, np.ndarray, Any]] = {}
+        self._recent: OrderedDict[str, np.ndarray] = OrderedDict()   # the last CACHED columns
 
     def __len__(self) -> int:
         return len(self._keys)
@@ -69,23 +73,51 @@ class SignalTable(Mapping):
     def __contains__(self, key: object) -> bool:
         return key in self._where or key in self._derived or key in ("t", "k")
 
-    def _rows(self, name: str) -> tuple[np.ndarray, np.ndarray, Any]:
-        """(rows kept, their sample index, the table) of a message, the last one cached."""
-        c = self._index_cache
-        if c is not None and c[0] == name:
-            return c[1], c[2], c[3]
+    def _rows(self, name: str) -> tuple[np.ndarray | None, np.ndarray | None, Any]:
+        """(rows kept, their sample index, the table) of a message; None for "all rows" and
+        for "row j is sample j" (a complete per-sample message: the column is the rows)."""
+        c = self._index.get(name)
+        if c is not None:
+            return c
         _, rows = self.tables[name]
         seq = _column(rows, 1)
         idx = unwrap(seq) if len(seq) else np.empty(0, np.int64)      # column 1: the Seq
-        ok = np.flatnonzero((idx >= 0) & (idx < self.n))
-        idx = idx[ok]
+        keep = (idx >= 0) & (idx < self.n)
+        ok: np.ndarray | None = None if keep.all() else np.flatnonzero(keep)
+        if ok is not None:
+            idx = idx[ok]
         if name in HELD:
             order = np.argsort(idx, kind="stable")
-            ok, idx = ok[order], idx[order]
-        self._index_cache = (name, ok, idx, rows)
+            ok, idx = (order if ok is None else ok[order]), idx[order]
+        elif ok is None and len(idx) == self.n and (self.n == 0 or (
+                idx[0] == 0 and bool(np.all(np.diff(idx) == 1)))):
+            idx = None
+        self._index[name] = (ok, idx, rows)
         return ok, idx, rows
 
     def __getitem__(self, key: str) -> np.ndarray:
+        """The column (a cached one is shared: do not modify it in place)."""
+        col = self._recent.get(key)
+        if col is not None:
+            self._recent.move_to_end(key)
+            return col
+        col = self._build(key)
+        self._recent[key] = col
+        if len(self._recent) > self.CACHED:
+            self._recent.popitem(last=False)
+        return col
+
+    def items(self) -> Iterator[tuple[str, np.ndarray]]:        # type: ignore[override]
+        """Every (name, column), built one at a time and not cached (for writers)."""
+        for key in self._keys:
+            col = self._recent.get(key)
+            yield key, (col if col is not None else self._build(key))
+
+    def values(self) -> Iterator[np.ndarray]:                    # type: ignore[override]
+        for _, col in self.items():
+            yield col
+
+    def _build(self, key: str) -> np.ndarray:
         n = self.n
         if key == "t":
             return np.arange(n, dtype=np.int64) * self.T_s
@@ -94,7 +126,11 @@ class SignalTable(Mapping):
         if key in self._where:
             name, j = self._where[key]
             ok, idx, rows = self._rows(name)
-            vals = _column(rows, j)[ok]
+            vals = _column(rows, j)
+            if ok is not None:
+                vals = vals[ok]
+            if idx is None:
+                return np.ascontiguousarray(vals)       # row j is sample j
             col = np.full(n, np.nan)
             if name in HELD:
                 pos = np.searchsorted(idx, np.arange(n), side="right") - 1
@@ -147,9 +183,9 @@ def _write_npz(path: Path, signals: Mapping[str, np.ndarray]) -> None:
     in memory): a zip of one ``.npy`` per column, through numpy's own ``.npy`` writer."""
     import zipfile
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
-        for name in signals:
+        for name, col in signals.items():
             with zf.open(name + ".npy", "w", force_zip64=True) as f:
-                np.lib.format.write_array(f, np.asanyarray(signals[name]), allow_pickle=False)
+                np.lib.format.write_array(f, np.asanyarray(col), allow_pickle=False)
 
 
 def write_signals(path: Path, signals: Mapping[str, np.ndarray], fmt: str = "npz") -> Path:

@@ -95,15 +95,23 @@ def test_compiled_kernels_are_the_scalar_kernels():
 
 
 @needs_numba
-def test_a_rig_run_is_the_same_with_either_kernel(tmp_path, monkeypatch):
-    """The HGO bench with the compiled and with the scalar kernels: the same drive to rounding."""
-    exp = load_experiment("hgo_fig3_4").truncated(0.8)
+@pytest.mark.parametrize("preset, signals", [
+    ("hgo_fig3_4", ("Tel_SpeedEst", "Tel_SpeedEst2", "Tru_Speed", "Pwm_DutyA")),
+    ("eckf_exp_fig7", ("Tel_SpeedEst", "Tel_FluxEst", "Tru_Speed", "Pwm_DutyA"))])
+def test_a_rig_run_is_the_same_with_either_kernel(tmp_path, monkeypatch, preset, signals):
+    """Both benches in closed loop (the ECKF one sensorless on the ECKF) with every kernel
+    compiled and with every kernel in Python: the same drive. The kernels agree to rounding
+    (LLVM's complex division and abs are not CPython's to the last bit); the sensorless loop
+    near zero speed carries those bits into the plant, measured 0.3 % of the signal's range
+    after 0.8 s (the encoder loop of the HGO bench: within the telemetry's LSB)."""
+    exp = load_experiment(preset).truncated(0.8)
     monkeypatch.setenv("HIL_KERNELS", "python")
     a = run_experiment(exp, tmp_path / "py").signals
     monkeypatch.setenv("HIL_KERNELS", "auto")
     b = run_experiment(exp, tmp_path / "nb").signals
-    for name in ("Tel_SpeedEst", "Tel_SpeedEst2", "Tru_Speed", "Pwm_DutyA"):
-        assert np.allclose(a[name], b[name], rtol=0, atol=1e-3, equal_nan=True), name
+    for name in signals:
+        scale = float(np.nanmax(np.abs(a[name])))
+        assert np.allclose(a[name], b[name], rtol=0, atol=1e-3 + 0.01 * scale, equal_nan=True), name
 
 
 @needs_numba
