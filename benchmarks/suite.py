@@ -370,10 +370,11 @@ def section_peers(duration: float, repeat: int, rtf_rows: list[dict]) -> dict:
 def section_rtf_sensored(duration: float, repeat: int) -> dict:
     """The rig's drive closest to the peers' (closed on the measured speed, no observer)."""
     exp = _exp("eckf_sensored_step", duration)
-    best = min((_run(exp, "python") for _ in range(repeat)), key=lambda m: m["wall_time_s"])
+    kernel = _kernels_available()[0]
+    best = min((_run(exp, kernel) for _ in range(repeat)), key=lambda m: m["wall_time_s"])
     os.environ.pop("HIL_KERNELS", None)
-    return {"preset": exp.name, "f_s": 10000.0, "sim_s": exp.duration, "rtf": best["real_time_factor"],
-            "us_per_sample": 1e6 * best["wall_time_s"] / best["samples"]}
+    return {"preset": exp.name, "f_s": 10000.0, "sim_s": exp.duration, "kernel": kernel,
+            "rtf": best["real_time_factor"], "us_per_sample": 1e6 * best["wall_time_s"] / best["samples"]}
 
 
 # -- output ---------------------------------------------------------------------------------------------
@@ -430,8 +431,8 @@ def print_tables(res: dict) -> None:
     if "peers" in res:
         p = res["peers"]
         rig = p["rig"]
-        print(f"\npeers (same run; rig sensored {rig['preset']}: RTF {rig['rtf']:.2f}, "
-              f"{rig['us_per_sample']:.1f} us/sample):")
+        print(f"\npeers (same run; rig sensored {rig['preset']}, {rig.get('kernel', 'python')} kernels: "
+              f"RTF {rig['rtf']:.2f}, {rig['us_per_sample']:.1f} us/sample):")
         for r in p["rows"]:
             print(f"  {r['tool']:10s} {r.get('scenario', ''):28s} {r['f_s']:6.0f} Hz RTF {r['rtf']:5.2f} "
                   f"{r['us_per_sample']:7.1f} us/sample; rig sensored x{r['rig_sensored_x_per_sample']:.1f}, "
