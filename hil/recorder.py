@@ -9,7 +9,11 @@ trace). Frame counts by payload length feed the bus-load metrics.
 
 from __future__ import annotations
 
+import signal
+import threading
 from collections import Counter
+from collections.abc import Iterator
+from contextlib import contextmanager
 from operator import attrgetter
 from pathlib import Path
 
@@ -26,6 +30,33 @@ TRACE_FORMATS = {"blf": ".blf", "asc": ".asc", "log": ".log"}
 BLF_COMPRESSION = 1
 BATCH = 4096     # frames handled at once (about 0.1 s at 10 kHz)
 _AID, _TS, _DATA, _FD = (attrgetter(a) for a in ("arbitration_id", "timestamp", "data", "is_fd"))
+
+
+_HELD = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextmanager
+def signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM wait while a batch is being written, so that Ctrl-C or a SIGTERM
+    never leaves half a BLF container in the trace: their handlers are set aside for the
+    write (a mask would not do: another thread may take the signal) and a signal that came
+    meanwhile is raised again right after it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    old = {}
+    for sig in _HELD:
+        h = signal.getsignal(sig)
+        if h is not None:           # None: not set from Python, leave it alone
+            old[sig] = signal.signal(sig, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        for sig in dict.fromkeys(caught):
+            signal.raise_signal(sig)
 
 
 def open_writer(path: Path, fmt: str, channel: str = "can0") -> can.io.generic.MessageWriter:
@@ -100,6 +131,10 @@ class TraceRecorder:
             return
         self._pending = []
         self.frames += len(msgs)
+        with signals_held():
+            self._write(msgs)
+
+    def _write(self, msgs: list[can.Message]) -> None:
         m = len(msgs)
         aid = np.fromiter(map(_AID, msgs), dtype=np.int64, count=m)
         ts = np.fromiter(map(_TS, msgs), dtype=np.float64, count=m)
@@ -157,13 +192,14 @@ class TraceRecorder:
         """Drain what is left on the bus, write it and close the trace properly."""
         if self.closed:
             return
-        try:
-            self.poll()
-            self.flush()
-        finally:
-            self.writer.stop()
-            self.store.close_files()
-            self.closed = True
+        with signals_held():
+            try:
+                self.poll()
+                self.flush()
+            finally:
+                self.writer.stop()
+                self.store.close_files()
+                self.closed = True
 
     def tables(self) -> dict[str, tuple[tuple[str, ...], ColumnTable]]:
         """Decoded rows per message name: (("timestamp", signals...), table), where the table

@@ -79,19 +79,25 @@ def test_uds_bus_works_with_python_cans_logger(tmp_path):
     """can_logger -i hil_uds -c NAME: the plugin is found by entry point and its frames logged."""
     ch = f"t{uuid.uuid4().hex[:8]}"
     log = tmp_path / "x.asc"
-    p = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "hil_uds", "-c", ch, "-f", str(log)],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    p = subprocess.Popen([sys.executable, "-u", "-m", "can.logger", "-i", "hil_uds", "-c", ch, "-f", str(log)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(1.5)
+        ready = p.stdout.readline()         # "Connected to UdsBus: ...", once its bus is open
+        assert ready.startswith("Connected to"), (ready, p.stderr.read() if p.poll() is not None else "")
         with can.Bus(interface="hil_uds", channel=ch) as bus:
             for i in range(10):
                 bus.send(can.Message(arbitration_id=0x80, data=[i] * 8, is_extended_id=False))
         time.sleep(0.5)
     finally:
         p.send_signal(signal.SIGINT)
-        p.wait(10)
+        try:
+            out, err = p.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            out, err = p.communicate()
+            pytest.fail(f"can.logger did not stop on SIGINT: {out[-500:]} {err[-1500:]}")
     frames = list(can.LogReader(str(log)))
-    assert [f.data[0] for f in frames] == list(range(10))
+    assert [f.data[0] for f in frames] == list(range(10)), err[-1500:]
 
 
 def test_bus_spec_errors():
@@ -186,7 +192,7 @@ def test_interrupted_rig_closes_the_trace(tmp_path):
     p, pids = _start_rig(tmp_path, f"hil_uds:t{uuid.uuid4().hex[:8]}")
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=60)
-    assert p.returncode == 130 and "Traceback" not in out + err
+    assert p.returncode == 130 and "Traceback" not in out + err, (p.returncode, out[-1500:], err[-1500:])
     for pid in pids.values():
         assert not _alive(pid)
     run = json.loads((tmp_path / "run.json").read_text())

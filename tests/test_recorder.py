@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import gc
 import random
+import time
 
 import can
 import numpy as np
@@ -134,3 +135,19 @@ def test_signal_table_is_lazy_and_equals_the_materialised_table(tmp_path):
             assert np.array_equal(z[name], whole[name], equal_nan=True), name
     # The ASC trace (stock writer path) holds every frame the recorder counted.
     assert sum(1 for _ in can.ASCReader(res.trace)) == res.metrics["nodes"]["recorder"]["frames"]
+
+
+def test_signals_wait_while_a_batch_is_written():
+    """Ctrl-C (or SIGTERM) during a batch write is delivered after it, never inside it: a
+    trace is not left with half a BLF container (what a SIGTERM mid-flush once did)."""
+    import os
+    import signal
+
+    from hil.recorder import signals_held
+    done = False
+    with pytest.raises(KeyboardInterrupt):
+        with signals_held():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)            # a handler would have run by now
+            done = True
+    assert done
