@@ -14,7 +14,7 @@ from firmware_model.estimators import kernels
 from firmware_model.estimators.adaptive import AdaptiveObserver
 from firmware_model.estimators.eckf import ECKF
 from firmware_model.estimators.hgo import HighGainObserver
-from hil import load_experiment
+from hil import Experiment, load_experiment
 from hil.build import firmware_model_of
 from hil.rig import run_experiment
 from host.motor import InductionMotor
@@ -153,3 +153,12 @@ def test_compiled_foc_is_the_python_foc():
         for a, b in zip((py.pi_d, py.pi_q, py.pi_psi, py.pi_w), (nb.pi_d, nb.pi_q, nb.pi_psi, nb.pi_w),
                         strict=True):
             assert (a.I, a.u_min, a.u_max) == pytest.approx((b.I, b.u_min, b.u_max), rel=1e-12, abs=1e-12)
+
+
+def test_a_bad_kernel_option_in_an_experiment_names_the_estimator(tmp_path):
+    from hil.errors import HilError
+    d = load_experiment("eckf_sensored_step").to_dict()
+    d["target"]["estimators"] = ["eckf"]
+    d["target"]["estimator_options"] = {"eckf": {"kernel": "gpu"}}
+    with pytest.raises(HilError, match="estimator 'eckf': kernel must be one of auto, python, numba"):
+        run_experiment(Experiment.from_dict(d, "x.toml").truncated(0.01), tmp_path)

@@ -35,6 +35,9 @@ def make_estimator(name: str, model: MotorModel, T_s: float, **options: Any) -> 
         return factory(model, T_s, **options)
     except TypeError as exc:   # unknown or mistyped option
         raise ValueError(f"estimator {name!r}: {exc}") from None
+    except ValueError as exc:  # a bad value: say which estimator unless the message does
+        msg = str(exc)
+        raise ValueError(msg if msg.startswith(f"{name}:") else f"estimator {name!r}: {msg}") from None
 
 
 __all__ = ["ESTIMATORS", "Estimator", "EstimatorFactory", "make_estimator"]
