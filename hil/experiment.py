@@ -501,10 +501,11 @@ def _set_dotted(d: dict[str, Any], key: str, value: Any) -> None:
         node[parts[-1]] = value
 
 
-def _table_entries(raw: Any, section: str, keys: dict[str, Any], src: str,
-                   kind: Any) -> Any:
-    """(n, where, entry) of an array of tables ([[section]]), each checked to be a table whose
-    keys are all in ``keys``; ``kind`` names a wrong value's type in the errors."""
+def _table_entries(raw: Any, section: str, keys: dict[str, Any], src: str, kind: Any,
+                   required: dict[str, str]) -> Any:
+    """(n, where, values) of an array of tables ([[section]]): each entry checked to be a
+    table whose keys are all in ``keys``, to have the ``required`` keys (key -> what the error
+    says) and each value checked by its key's checker; ``kind`` names a wrong value's type."""
     if not isinstance(raw, list):
         raise ExperimentError(f"{src}: {section}: expected an array of tables ([[{section}]]), "
                               f"got {kind(raw)}")
@@ -516,23 +517,25 @@ def _table_entries(raw: Any, section: str, keys: dict[str, Any], src: str,
         if unknown:
             raise ExperimentError(f"{src}: [{where}] {unknown[0]}: unknown key (expected one of: "
                                   f"{', '.join(keys)})")
-        yield n, where, entry
+        for req, why in required.items():
+            if req not in entry:
+                raise ExperimentError(f"{src}: [{where}] {req}: {why}")
+        vals: dict[str, Any] = {}
+        for k, v in entry.items():
+            try:
+                vals[k] = keys[k].check(v)
+            except ValueError as exc:
+                raise ExperimentError(f"{src}: [{where}] {k}: {exc}") from None
+        yield n, where, vals
 
 
 def _validate_faults(raw: Any, cfg: dict[str, Any], src: str) -> list[dict[str, Any]]:
     """[[faults]]: frame and node faults injected on the wire (hil/faults.py). Frame names are
     checked against the DBC when the rig starts."""
     out = []
-    for _n, where, entry in _table_entries(raw, "faults", FAULT_KEYS, src, _kind):
-        for req in ("kind", "t"):
-            if req not in entry:
-                raise ExperimentError(f"{src}: [{where}] {req}: required key is missing")
-        vals: dict[str, Any] = {}
-        for k, v in entry.items():
-            try:
-                vals[k] = FAULT_KEYS[k].check(v)
-            except ValueError as exc:
-                raise ExperimentError(f"{src}: [{where}] {k}: {exc}") from None
+    missing = "required key is missing"
+    for _n, where, vals in _table_entries(raw, "faults", FAULT_KEYS, src, _kind,
+                                          {"kind": missing, "t": missing}):
         kind = vals["kind"]
 
         def bad(key: str, why: str, where: str = where) -> ExperimentError:
@@ -568,15 +571,8 @@ def _validate_faults(raw: Any, cfg: dict[str, Any], src: str) -> list[dict[str, 
 
 def _validate_schedule(raw: Any, cfg: dict[str, Any], src: str) -> list[ScheduleEntry]:
     out = []
-    for _n, where, entry in _table_entries(raw, "schedule", SCHEDULE_KEYS, src, lambda v: type(v).__name__):
-        if "t" not in entry:
-            raise ExperimentError(f"{src}: [{where}] t: required key is missing (time in s)")
-        vals: dict[str, Any] = {}
-        for k, v in entry.items():
-            try:
-                vals[k] = SCHEDULE_KEYS[k].check(v)
-            except ValueError as exc:
-                raise ExperimentError(f"{src}: [{where}] {k}: {exc}") from None
+    for _n, where, vals in _table_entries(raw, "schedule", SCHEDULE_KEYS, src, lambda v: type(v).__name__,
+                                          {"t": "required key is missing (time in s)"}):
         if vals["t"] > cfg["duration"]:
             raise ExperimentError(f"{src}: [{where}] t: {vals['t']} s is after the end of the "
                                   f"experiment (duration {cfg['duration']} s)")

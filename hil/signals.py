@@ -61,6 +61,7 @@ class SignalTable(Mapping):
                              ("Meas_Torque", "Meas_TorqueAdc"), ("Meas_Vdc", "Meas_VdcAdc")):
                 self._derived[out] = (src,)
         self._keys = ("t", "k", *self._where, *self._derived)
+        self._keyset = frozenset(self._keys)
         self._index: dict[str, tuple[np.ndarray, np.ndarray, Any]] = {}
         self._recent: OrderedDict[str, np.ndarray] = OrderedDict()   # the last CACHED columns
 
@@ -71,7 +72,7 @@ class SignalTable(Mapping):
         return iter(self._keys)
 
     def __contains__(self, key: object) -> bool:
-        return key in self._where or key in self._derived or key in ("t", "k")
+        return key in self._keyset
 
     def _rows(self, name: str) -> tuple[np.ndarray | None, np.ndarray | None, Any]:
         """(rows kept, their sample index, the table) of a message; None for "all rows" and
