@@ -43,6 +43,7 @@ PWM_WAIT = 2.0             # s, lockstep: how long the bench waits for the dutie
 WALL_PWM_TIMEOUT = 0.05    # s, wall clock: consecutive missing duties before the bench goes safe
 HEARTBEAT_TIMEOUT = 2.0    # s, no frame at all from the bench -> target safe, manager closes
 START_TIMEOUT = 20.0       # s, peers must appear within this
+MANAGER_BATCH = 256        # frames the manager's recorder writes at once (see run_manager)
 EXIT_DONE, EXIT_PEER_LOST, EXIT_STOPPED = 0, 3, 4
 FAULT_BENCH_LOST = 10      # target fault code: no measurement frames
 
@@ -258,7 +259,10 @@ def run_manager(a: argparse.Namespace) -> int:
     n = round(exp.duration / T_s)
     bus = _open_bus(a, own=True)
     trace = Path(a.dir) / f"trace{TRACE_FORMATS[a.trace_format]}"
-    rec = TraceRecorder(bus, codec, trace, a.trace_format, a.channel)
+    # Small batches: while a batch is written nothing reads the socket, and a real bus's
+    # socket queue holds a few hundred frames; the default 4096-frame batch overflowed it
+    # (SocketCAN dropped ~100 frames at once in the vcan guest).
+    rec = TraceRecorder(bus, codec, trace, a.trace_format, a.channel, batch=MANAGER_BATCH)
     man = ExperimentManager(bus, codec, exp, T_s, auto_start=False)
     meas, bsts = codec["BENCH_Meas"], codec["BENCH_Status"]
     code = EXIT_DONE
