@@ -16,11 +16,13 @@ from firmware_model.estimators import Estimator, make_estimator
 from firmware_model.estimators.current_model import CurrentModelObserver
 from firmware_model.foc import FieldOrientedController, FocConfig
 from firmware_model.ifoc import IndirectOrientation
+from firmware_model.inverter_model import InverterModel, compensate_duty, model_voltage
 from firmware_model.machine_model import MotorModel
-from firmware_model.modulation import duties_to_voltage, svpwm_duties
+from firmware_model.modulation import duties_to_voltage, pole_voltages_to_vector, svpwm_duties
 from firmware_model.speed_sensor import EncoderSpeed
 
 _INV_SQRT3 = 0.5773502691896258
+_SQRT3_2 = 0.8660254037844386
 
 # Target states (DBC value table of Tel_State / TgtSts_State).
 OFF, FLUXING, RUN, SAFE, FAULT = 0, 1, 2, 3, 4
@@ -99,6 +101,7 @@ class TargetConfig:
     speed_tau: float = 2e-3        # s, encoder speed low-pass
     orientation: str = "direct"    # "direct": the flux estimate's angle; "indirect": slip angle (IFOC)
     protection: ProtectionConfig = field(default_factory=ProtectionConfig)
+    inverter_model: InverterModel = field(default_factory=InverterModel)   # dead-time/drop compensation
 
 
 class TargetApplication:
@@ -134,6 +137,12 @@ class TargetApplication:
         if cfg.orientation not in ("direct", "indirect"):
             raise ValueError(f"orientation must be 'direct' or 'indirect', not {cfg.orientation!r}")
         self.ifoc = IndirectOrientation(cfg.model, T_s) if cfg.orientation == "indirect" else None
+        # Dead-time and device-drop compensation (firmware_model.inverter_model), precomputed.
+        inv = cfg.inverter_model
+        self._compensate = inv.compensate
+        self._inv_prm = inv.params()
+        self._inv_measured = inv.polarity == "measured"
+        self._adv = 1.5 * T_s      # the duties of sample k apply over [t_k+1, t_k+2]: mid-period t_k + 1.5 T_s
         # Optional task timer injected by the node (the application itself has no clock):
         # per-estimator step times in ns, one entry per sample.
         self.clock: Callable[[], int] | None = None
@@ -256,13 +265,50 @@ class TargetApplication:
                 ifoc.step(self.foc.i_d, self.foc.i_q_ref, self.psi_ref, w_fb)
             self.d_a, self.d_b, self.d_c = svpwm_duties(u_alpha, u_beta, u_dc)
             self.enable = 1
-            self.u_next = duties_to_voltage(self.d_a, self.d_b, self.d_c, u_dc)
+            if self._compensate:
+                self._compensate_duties(i_a, i_b, u_dc)
+            else:
+                self.u_next = duties_to_voltage(self.d_a, self.d_b, self.d_c, u_dc)
         else:
             self.d_a = self.d_b = self.d_c = 0.5
             self.enable = 0
             self.u_next = 0j
         self.brake_cmd = (self.load_cmd if self.load_cmd > 0.0 and state not in (SAFE, FAULT)
                           else 0.0)
+
+    def _compensate_duties(self, i_a: float, i_b: float, u_dc: float) -> None:
+        """Dead-time and device-drop compensation of the duties of sample k (eqs. 5-6 of
+        :mod:`firmware_model.inverter_model`) and the voltage the estimators get at k+1.
+
+        The polarity of each phase is that of the current while the duties apply: with
+        ``polarity = "reference"`` the current reference i_d,ref + j i_q,ref rotated to
+        alpha-beta by the frame angle advanced to the middle of that period,
+        theta + 1.5 omega_s T_s (the delay the FOC compensates), then to phases by the inverse
+        Clarke transform; with ``"measured"`` the sampled i_a, i_b, i_c = -i_a - i_b of k.
+        ``u_next`` is the firmware's own reconstruction, the Clarke transform of the model's
+        pole voltages (eqs. 1-4) of the compensated duties: the command and its model, never a
+        bench quantity.
+        """
+        if self._inv_measured:
+            p_a, p_b = i_a, i_b
+            p_c = -i_a - i_b
+        else:
+            foc = self.foc
+            th = foc.theta + self._adv * foc.omega_s
+            c, s = math.cos(th), math.sin(th)
+            i_d, i_q = foc.i_d_ref, foc.i_q_ref
+            p_alpha = c * i_d - s * i_q
+            p_beta = s * i_d + c * i_q
+            p_a = p_alpha
+            p_b = -0.5 * p_alpha + _SQRT3_2 * p_beta
+            p_c = -0.5 * p_alpha - _SQRT3_2 * p_beta
+        dtf, v_on, v_d, r_on, band = self._inv_prm
+        d_a = self.d_a = compensate_duty(self.d_a, p_a, u_dc, dtf, v_on, v_d, r_on, band)
+        d_b = self.d_b = compensate_duty(self.d_b, p_b, u_dc, dtf, v_on, v_d, r_on, band)
+        d_c = self.d_c = compensate_duty(self.d_c, p_c, u_dc, dtf, v_on, v_d, r_on, band)
+        self.u_next = pole_voltages_to_vector(model_voltage(d_a, p_a, u_dc, dtf, v_on, v_d, r_on, band),
+                                              model_voltage(d_b, p_b, u_dc, dtf, v_on, v_d, r_on, band),
+                                              model_voltage(d_c, p_c, u_dc, dtf, v_on, v_d, r_on, band))
 
     def _next_state(self, psi_a: float, psi_b: float) -> int:
         state = self.state

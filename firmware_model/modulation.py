@@ -37,3 +37,12 @@ def duties_to_voltage(d_a: float, d_b: float, d_c: float, u_dc: float) -> comple
     DC link, as drives do, rather than the unclamped reference)."""
     u_a, u_b, u_c = d_a * u_dc, d_b * u_dc, d_c * u_dc
     return complex((2.0 * u_a - u_b - u_c) / 3.0, (u_b - u_c) / 3.0 * 1.7320508075688772)
+
+
+def pole_voltages_to_vector(u_a: float, u_b: float, u_c: float) -> complex:
+    """The stator voltage vector of three pole voltages (V, to any common reference): the
+    amplitude-invariant Clarke transform u_s = (2/3)(u_a + a u_b + a^2 u_c), a = exp(j 2 pi/3),
+    which drops the common mode. The same arithmetic as :func:`duties_to_voltage` (so pole
+    voltages d_x u_dc give its result to the bit); the firmware feeds it the pole voltages its
+    inverter model (:mod:`firmware_model.inverter_model`) expects of the duties sent."""
+    return complex((2.0 * u_a - u_b - u_c) / 3.0, (u_b - u_c) / 3.0 * 1.7320508075688772)

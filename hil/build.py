@@ -13,11 +13,14 @@ from dataclasses import replace
 from firmware_model.app import ProtectionConfig, SensorCalibration, TargetConfig
 from firmware_model.boards import BoardProfile, get_board
 from firmware_model.foc import FocConfig
+from firmware_model.inverter_model import InverterModel
 from firmware_model.machine_model import MotorModel
 from hil.experiment import Experiment
 from host.bench import BenchConfig, BrakeSpec, SensorSpec
 from host.motor_params import MotorParams, get_motor
+from host.power_stage import DcLinkSpec, InverterSpec, SaturationSpec
 from host.sensors import AdcSpec
+from host.thermal import ThermalSpec
 
 
 def firmware_model_of(motor: MotorParams, factors: dict[str, float]) -> MotorModel:
@@ -26,12 +29,22 @@ def firmware_model_of(motor: MotorParams, factors: dict[str, float]) -> MotorMod
     return replace(m, **{k: getattr(m, k) * f for k, f in factors.items()})
 
 
+def bench_motor(exp: Experiment) -> MotorParams:
+    """The bench motor as built: the motor set's (nameplate) parameters times [bench.as_built]
+    (the firmware's model is the nameplate times [target.model])."""
+    factors = {k: f for k, f in exp.config["bench"]["as_built"].items() if f != 1.0}
+    return get_motor(exp.config["motor"]).detuned(factors)
+
+
 def bench_config(exp: Experiment, board: BoardProfile | None = None) -> BenchConfig:
     board = board or get_board(exp.board)
     c, b, s = exp.config, exp.config["bench"], exp.config["sensors"]
     return BenchConfig(
-        motor=get_motor(c["motor"]), T_s=board.T_s, u_dc=b["u_dc"], n_sub=b["n_sub"],
+        motor=bench_motor(exp), T_s=board.T_s, u_dc=b["u_dc"], n_sub=b["n_sub"],
         load_model=b["load"], brake=BrakeSpec(**b["brake"]),
+        inverter=InverterSpec(**b["inverter"]), dc_link=DcLinkSpec(**b["dc_link"]),
+        saturation=SaturationSpec(**b["saturation"]), thermal=ThermalSpec(**b["thermal"]),
+        shaft_ripple=b["shaft_ripple"], shaft_ripple_order=b["shaft_ripple_order"],
         sensors=SensorSpec(**s), adc=AdcSpec(board.adc.bits, board.adc.v_min, board.adc.v_max),
         encoder_counter_bits=board.encoder_counter_bits, seed=c["seed"])
 
@@ -47,7 +60,8 @@ def target_config(exp: Experiment, board: BoardProfile | None = None) -> TargetC
         estimator_options=t["estimator_options"], feedback=t["feedback"], calibration=cal,
         fluxing_time=t["fluxing_time"], flux_ready=t["flux_ready"],
         speed_window=t["speed_window"], speed_tau=t["speed_tau"], orientation=t["orientation"],
-        protection=protection_config(exp))
+        protection=protection_config(exp),
+        inverter_model=InverterModel(**t["inverter_model"], f_pwm=c["bench"]["inverter"]["f_pwm"]))
 
 
 def protection_config(exp: Experiment) -> ProtectionConfig:

@@ -21,7 +21,7 @@ from hil.errors import ExperimentError
 
 BOARDS = ("DS1103", "DS1104")
 MODES = ("OFF", "FLUX", "RUN")
-LOADS = ("brake", "active")
+LOADS = ("brake", "active", "none")
 
 # Parameter names that a schedule entry can change at run time, with the node that owns
 # them; the IDs are the DBC's Param_Id value table (checked against it when the rig starts).
@@ -120,6 +120,7 @@ class _Table:
 
 
 BOARD_DEFAULT = object()   # schema default filled in from the board after validation
+SAME_AS_V_ON = object()    # schema default: the diode drop equals the IGBT's unless given
 class _Windows:
     """Named time windows for the metrics: { name = [t0, t1] }."""
 
@@ -187,6 +188,7 @@ NONNEG = _Num(0.0)
 SCHEMA: dict[str, Any] = {
     "name": (_Str(), None),
     "description": (_Str(), ""),
+    "profile": (_Str(), ""),
     "board": (_Str(BOARDS), None),
     "motor": (_Str(), None),
     "duration": (_Num(0.0, 3600.0, lo_open=True), None),
@@ -228,6 +230,12 @@ SCHEMA: dict[str, Any] = {
             "L_sigma": (POS, 1.0), "J": (POS, 1.0), "F": (POS, 1.0),
         },
         "estimator_options": (_Table(), {}),
+        "inverter_model": {   # what the firmware believes of the inverter, and its compensation
+            "compensate": (_Bool(), False),
+            "dead_time": (NONNEG, 0.0), "v_on": (NONNEG, 0.0), "v_on_diode": (NONNEG, SAME_AS_V_ON),
+            "r_on": (NONNEG, 0.0), "band": (POS, 0.1),
+            "polarity": (_Str(("reference", "measured")), "reference"),
+        },
     },
     "bench": {
         "u_dc": (_Num(1.0, 2000.0), BOARD_DEFAULT),
@@ -235,9 +243,32 @@ SCHEMA: dict[str, Any] = {
         "load": (_Str(LOADS), "brake"),
         "truth_every": (_Num(1, 1_000_000, integer=True), 1),
         "pwm_timeout": (_Num(1, 1_000_000, integer=True), 10),
+        "shaft_ripple": (NONNEG, 0.0),
+        "shaft_ripple_order": (_Num(1, 1000, integer=True), 1),
         "brake": {
             "T_max": (POS, 7.5), "tau_coil": (POS, 0.06), "tau_torque": (POS, 0.14),
             "T_drag": (NONNEG, 0.04),
+        },
+        "inverter": {
+            "model": (_Str(("averaged", "switching")), "averaged"),
+            "dead_time": (NONNEG, 0.0), "v_on": (NONNEG, 0.0), "v_on_diode": (NONNEG, SAME_AS_V_ON),
+            "r_on": (NONNEG, 0.0), "min_pulse": (NONNEG, 0.0), "f_pwm": (NONNEG, BOARD_DEFAULT),
+            "adc_delay": (NONNEG, 0.0),
+        },
+        "dc_link": {"capacitance": (NONNEG, 0.0), "r_source": (NONNEG, 0.0)},
+        "saturation": {"enabled": (_Bool(), False), "L_M0_ratio": (_Num(1.0, 5.0), 1.25),
+                       "S": (_Num(1.0, 20.0), 7.0)},
+        "thermal": {
+            "enabled": (_Bool(), False), "T_ambient": (_Num(-50.0, 200.0), 20.0),
+            "T_ref": (_Num(-50.0, 200.0), 20.0), "T_stator_init": (_Num(-50.0, 250.0), 20.0),
+            "T_rotor_init": (_Num(-50.0, 250.0), 20.0),
+            "R_th_stator": (POS, 0.5), "C_th_stator": (POS, 2400.0),
+            "R_th_rotor": (POS, 0.4), "C_th_rotor": (POS, 1500.0),
+            "alpha_stator": (_Num(0.0, 0.1), 3.93e-3), "alpha_rotor": (_Num(0.0, 0.1), 3.93e-3),
+        },
+        "as_built": {   # the bench motor as built: the motor set's (nameplate) parameters times these
+            "R_s": (POS, 1.0), "R_R": (POS, 1.0), "L_M": (POS, 1.0),
+            "L_sigma": (POS, 1.0), "J": (POS, 1.0), "F": (POS, 1.0),
         },
     },
     "sensors": {
@@ -247,6 +278,8 @@ SCHEMA: dict[str, Any] = {
         "torque_noise": (NONNEG, 0.0), "torque_ripple": (NONNEG, 0.0),
         "vdc_gain": (POS, 0.01), "vdc_noise": (NONNEG, 0.0),
         "encoder_lines": (_Num(1, 1 << 20, integer=True), 2048),
+        "ia_gain_error": (_Num(-0.5, 0.5), 0.0), "ib_gain_error": (_Num(-0.5, 0.5), 0.0),
+        "ia_offset": (_Num(-10.0, 10.0), 0.0), "ib_offset": (_Num(-10.0, 10.0), 0.0),
     },
     "metrics": {
         "settle": (NONNEG, 0.3),
@@ -306,7 +339,7 @@ def _validate(data: Any, schema: dict[str, Any], where: str, src: str) -> dict[s
         if key not in data:
             if default is None:
                 raise ExperimentError(f"{src}: {_key(where, key)}: required key is missing")
-            out[key] = default if default is BOARD_DEFAULT else copy.deepcopy(default)
+            out[key] = default if default is BOARD_DEFAULT or default is SAME_AS_V_ON else copy.deepcopy(default)
             continue
         try:
             out[key] = checker.check(data[key])
@@ -381,7 +414,7 @@ class Experiment:
     def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> Experiment:
         if not isinstance(data, dict):
             raise ExperimentError(f"{source}: an experiment must be a table, got {type(data).__name__}")
-        data = dict(data)
+        data = _with_profile(dict(data), source)
         sched_raw = data.pop("schedule", [])
         faults_raw = data.pop("faults", [])
         cfg = _validate(data, {**SCHEMA, "schedule": None, "faults": None}, "", source)
@@ -390,6 +423,7 @@ class Experiment:
         cfg["faults"] = _validate_faults(faults_raw, cfg, source)
         if cfg["bench"]["u_dc"] is BOARD_DEFAULT:
             cfg["bench"]["u_dc"] = BOARD_DEFAULT_U_DC[cfg["board"]]
+        _resolve_power_stage(cfg, source)
         schedule = _validate_schedule(sched_raw, cfg, source)
         exp = cls(cfg, schedule, source)
         exp._check_names()
@@ -486,6 +520,73 @@ class Experiment:
         d = self.to_dict()
         d.update(changes)
         return Experiment.from_dict(d, self.source)
+
+
+
+
+def profiles() -> dict[str, Path]:
+    """Realism profiles (experiments/profiles/*.toml): name -> path."""
+    from experiments import PRESET_DIR
+    return {p.stem: p for p in sorted((PRESET_DIR / "profiles").glob("*.toml"))}
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``, tables merged key by key (the experiment wins)."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+def _with_profile(data: dict[str, Any], src: str) -> dict[str, Any]:
+    """The experiment on top of its ``profile`` (a partial experiment of bench, sensor and
+    target settings), so that a realistic bench is one line and any key of it can be changed."""
+    name = data.get("profile", "")
+    if not name:
+        return data
+    if not isinstance(name, str):
+        raise ExperimentError(f"{src}: profile: expected a string, got {_kind(name)} {name!r}")
+    path = profiles().get(name)
+    if path is None:
+        raise ExperimentError(f"{src}: profile: unknown profile {name!r} "
+                              f"(known: {', '.join(profiles()) or 'none'})")
+    try:
+        prof = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ExperimentError(f"{path}: cannot read profile {name!r}: {exc}") from None
+    bad = set(prof) - {"bench", "sensors", "target", "description"}
+    if bad:
+        raise ExperimentError(f"{path}: a profile sets bench, sensors and target only, not {sorted(bad)}")
+    prof.pop("description", None)
+    return _merge(prof, data)
+
+
+def _resolve_power_stage(cfg: dict[str, Any], src: str) -> None:
+    """Defaults that depend on other keys (the board's carrier, the diode drop), then the
+    checks that involve the board: a dead time or pulse too long for the carrier, a carrier the
+    board's PWM unit cannot make, a DC link too stiff to integrate."""
+    from firmware_model.boards import get_board
+    from host.power_stage import DcLinkSpec, InverterSpec, SaturationSpec
+    from host.thermal import ThermalSpec
+
+    board = get_board(cfg["board"])
+    b, im = cfg["bench"], cfg["target"]["inverter_model"]
+    inv = b["inverter"]
+    if inv["f_pwm"] is BOARD_DEFAULT or inv["f_pwm"] == 0.0:
+        inv["f_pwm"] = board.f_pwm
+    for table in (inv, im):
+        if table["v_on_diode"] is SAME_AS_V_ON:
+            table["v_on_diode"] = table["v_on"]
+    try:
+        InverterSpec(**inv).check(board.f_s)
+        DcLinkSpec(**b["dc_link"]).check(board.T_s)
+        SaturationSpec(**b["saturation"]).check()
+        ThermalSpec(**b["thermal"])
+    except ValueError as exc:
+        raise ExperimentError(f"{src}: [bench] {exc}") from None
+    if im["dead_time"] >= 0.5 / inv["f_pwm"]:
+        raise ExperimentError(f"{src}: [target.inverter_model] dead_time: {im['dead_time']:g} s is not shorter "
+                              f"than half the carrier period ({0.5 / inv['f_pwm']:g} s)")
 
 
 def _set_dotted(d: dict[str, Any], key: str, value: Any) -> None:

@@ -16,10 +16,14 @@ from host.inverter import AveragedInverter
 from host.motor import InductionMotor
 from host.motor_params import MotorParams
 from host.powder_brake import PowderBrake
+from host.power_stage import DcLinkSpec, InverterSpec, PowerStage, SaturationSpec
 from host.sensors import AdcSpec, DcLinkSensor, HallCurrentSensor, TorqueSensor
+from host.thermal import ThermalModel, ThermalSpec
 
 _SQRT3_2 = 0.8660254037844386
-LOAD_MODELS = ("brake", "active")
+LOAD_MODELS = ("brake", "active", "none")
+THERMAL_PERIOD = 0.01
+"""s between updates of the thermal model (its time constants are minutes)."""
 
 
 @dataclass(frozen=True)
@@ -46,6 +50,11 @@ class SensorSpec:
     vdc_gain: float = 0.01           # V/V
     vdc_noise: float = 0.0           # V rms
     encoder_lines: int = 2048
+    # errors of each phase's current channel that the firmware's calibration does not know
+    ia_gain_error: float = 0.0       # relative
+    ib_gain_error: float = 0.0
+    ia_offset: float = 0.0           # A
+    ib_offset: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -54,8 +63,14 @@ class BenchConfig:
     T_s: float
     u_dc: float = 620.0
     n_sub: int = 1
-    load_model: str = "brake"        # "brake": powder brake; "active": ideal torque source
+    load_model: str = "brake"        # "brake": powder brake; "active": ideal torque source; "none"
     brake: BrakeSpec = field(default_factory=BrakeSpec)
+    inverter: InverterSpec = field(default_factory=InverterSpec)
+    dc_link: DcLinkSpec = field(default_factory=DcLinkSpec)
+    saturation: SaturationSpec = field(default_factory=SaturationSpec)
+    thermal: ThermalSpec = field(default_factory=ThermalSpec)
+    shaft_ripple: float = 0.0        # N m, load torque ripple on the shaft
+    shaft_ripple_order: int = 1      # its periods per revolution
     sensors: SensorSpec = field(default_factory=SensorSpec)
     adc: AdcSpec = field(default_factory=AdcSpec)
     encoder_counter_bits: int = 24
@@ -101,25 +116,45 @@ class SensorFaults:
 
 
 class Bench:
-    """Motor + averaged inverter + powder brake (or ideal load) + encoder + sensors."""
+    """Motor + inverter (ideal averaged, or a :class:`~host.power_stage.PowerStage`: averaged
+    with non-linearities or switching, with its DC link) + powder brake (or ideal load, or
+    none) + encoder + sensors, with the motor's thermal drift and saturation if asked for."""
 
     def __init__(self, cfg: BenchConfig) -> None:
         if cfg.load_model not in LOAD_MODELS:
             raise ValueError(f"load_model must be one of {LOAD_MODELS}, not {cfg.load_model!r}")
         self.cfg = cfg
-        self.params = cfg.motor
+        self.params = cfg.motor          # at T_ref; the motor runs at params x thermal factors
         self.motor = InductionMotor(cfg.motor, cfg.T_s, cfg.n_sub)
         self.inverter = AveragedInverter(cfg.u_dc)
+        ideal = cfg.inverter.ideal and cfg.dc_link.capacitance == 0.0 and not cfg.saturation.enabled
+        self.stage: PowerStage | None = None if ideal else PowerStage(
+            self.motor, cfg.T_s, cfg.u_dc, cfg.motor.psi_R_rated, cfg.inverter, cfg.dc_link, cfg.saturation)
+        self.adc_delay = cfg.inverter.adc_delay
+        self._adc_duties: tuple | None = None
+        self.thermal = ThermalModel(cfg.thermal) if cfg.thermal.enabled else None
+        self._n_thermal = max(1, round(THERMAL_PERIOD / cfg.T_s))
+        self._k_thermal = 0
+        self._E_cu = (0.0, 0.0)
+        if self.thermal is not None:
+            self._apply_params()
         b = cfg.brake
         self.brake = PowderBrake(cfg.T_s, b.T_max, b.tau_coil, b.tau_torque, b.T_drag)
         self.active_load = cfg.load_model == "active"
+        self.no_load = cfg.load_model != "brake"     # no brake mounted: no brake torque, no drag
+        self.ripple, self.ripple_order = cfg.shaft_ripple, cfg.shaft_ripple_order
         s = cfg.sensors
         rng = random.Random(cfg.seed)
         # Separate, seeded streams per sensor so that one sensor's noise setting does not
         # change another's sequence.
         r_a, r_b, r_t, r_v = (random.Random(rng.getrandbits(64)) for _ in range(4))
-        self.sensor_a = HallCurrentSensor(s.current_gain, s.current_offset, s.current_noise, r_a, cfg.adc)
-        self.sensor_b = HallCurrentSensor(s.current_gain, s.current_offset, s.current_noise, r_b, cfg.adc)
+        # A phase's gain and offset errors are the transducer's true figures against the
+        # nominal ones the firmware's calibration holds.
+        g = s.current_gain
+        self.sensor_a = HallCurrentSensor(g * (1.0 + s.ia_gain_error), s.current_offset + g * s.ia_offset,
+                                          s.current_noise, r_a, cfg.adc)
+        self.sensor_b = HallCurrentSensor(g * (1.0 + s.ib_gain_error), s.current_offset + g * s.ib_offset,
+                                          s.current_noise, r_b, cfg.adc)
         self.torque_sensor = TorqueSensor(s.torque_gain, s.torque_offset, s.torque_noise,
                                           s.torque_ripple, r_t, cfg.adc)
         self.vdc_sensor = DcLinkSensor(s.vdc_gain, 0.0, s.vdc_noise, r_v, cfg.adc)
@@ -130,22 +165,35 @@ class Bench:
         self._enc_frozen = 0
         self._enc_glitches = 0
         self.T_L = 0.0          # active load command (N m)
-        self.T_c = 0.0 if self.active_load else self.brake.T_c
+        self.T_c = 0.0 if self.no_load else self.brake.T_c
         self.u_s = 0j
 
     # -- sensors at t_k --------------------------------------------------------------------
+    @property
+    def u_dc(self) -> float:
+        """The DC-link voltage now (V): the capacitor's with a finite DC link."""
+        return self.stage.v if self.stage is not None else self.inverter.u_dc
+
+    def set_adc_duties(self, d_a: float, d_b: float, d_c: float, enable: int) -> None:
+        """The duties of the period that starts at this sample (for an ADC sample-and-hold
+        ``adc_delay`` after the carrier's valley, which falls inside that period)."""
+        self._adc_duties = (d_a, d_b, d_c, enable)
+
     def sample(self) -> tuple[int, int, int, int, int]:
         """ADC counts of i_a, i_b, encoder counter, torque sensor, DC link at t_k."""
         m = self.motor
         i = m.i_s
+        if self.adc_delay > 0.0 and self.stage is not None and self._adc_duties is not None:
+            d_a, d_b, d_c, en = self._adc_duties
+            i = self.stage.current_at_adc(d_a, d_b, d_c, en, self.load_torque(), self.T_c)
         i_a = i.real
         i_b = -0.5 * i.real + _SQRT3_2 * i.imag
         if self._faulted:
             return self._faulty_sample(i_a, i_b)
         return (self.sensor_a.measure(i_a), self.sensor_b.measure(i_b),
                 self.encoder.count(m.theta_m),
-                self.torque_sensor.measure(self.brake_torque(), m.theta_m),
-                self.vdc_sensor.measure(self.inverter.u_dc))
+                self.torque_sensor.measure(self.shaft_torque(), m.theta_m),
+                self.vdc_sensor.measure(self.u_dc))
 
     def _faulty_sample(self, i_a: float, i_b: float) -> tuple[int, int, int, int, int]:
         f, m, T_s = self.faults, self.motor, self.cfg.T_s
@@ -163,10 +211,10 @@ class Bench:
             self._enc_frozen = count
         ts = self.torque_sensor
         torque = (ts.adc.to_counts(0.0) if f.torque_dropout
-                  else ts.measure(self.brake_torque(), m.theta_m))
+                  else ts.measure(self.shaft_torque(), m.theta_m))
         return (self.sensor_a.measure(f.ia_gain * i_a + f.ia_offset),
                 self.sensor_b.measure(f.ib_gain * i_b + f.ib_offset),
-                count, torque, self.vdc_sensor.measure(self.inverter.u_dc))
+                count, torque, self.vdc_sensor.measure(self.u_dc))
 
     def set_fault(self, name: str, value: float) -> None:
         """Set one sensor fault (names of :class:`SensorFaults`)."""
@@ -187,26 +235,77 @@ class Bench:
             setattr(f, name, float(value))
         self._faulted = f.active or self._enc_glitches != 0
 
+    def load_torque(self) -> float:
+        """The active load torque on the shaft now: the commanded T_L plus the shaft's torque
+        ripple (``shaft_ripple`` sin(``shaft_ripple_order`` theta_m))."""
+        if self.ripple == 0.0:
+            return self.T_L
+        return self.T_L + self.ripple * math.sin(self.ripple_order * self.motor.theta_m)
+
     def brake_torque(self) -> float:
         """Torque the brake exerts on the shaft now (sign: opposing positive rotation)."""
-        return self.motor.coulomb_torque(self.T_L, self.T_c)
+        return self.motor.coulomb_torque(self.load_torque(), self.T_c)
+
+    def shaft_torque(self) -> float:
+        """The torque the shaft transmits to the load (what a torque sensor reads)."""
+        if self.ripple == 0.0:
+            return self.brake_torque()
+        return self.brake_torque() + self.ripple * math.sin(self.ripple_order * self.motor.theta_m)
 
     def truth(self) -> tuple[float, float, float, float, float, float, float, float, float, float]:
-        """(w_m, theta_m mod 2 pi, T_e, T_load, psi_a, psi_b, i_a, i_b, u_a, u_b) at t_k."""
+        """(w_m, theta_m mod 2 pi, T_e, T_load, psi_a, psi_b, i_a, i_b, u_a, u_b) at t_k; u_s is
+        the true stator voltage averaged over the last period."""
         m = self.motor
-        return (m.w_m, m.theta_m % (2.0 * math.pi), m.T_e, self.T_L + self.brake_torque(),
+        return (m.w_m, m.theta_m % (2.0 * math.pi), m.T_e, self.T_L + self.shaft_torque(),
                 m.psi_R.real, m.psi_R.imag, m.i_s.real, m.i_s.imag, self.u_s.real, self.u_s.imag)
 
     # -- plant over [t_k, t_k+1] -----------------------------------------------------------
     def advance(self, d_a: float, d_b: float, d_c: float, enable: int, brake_cmd: float) -> None:
-        # With the ideal (active) load the brake is not mounted: no brake torque, no drag.
-        self.T_c = 0.0 if self.active_load else self.brake.step(brake_cmd)
-        if enable:
+        # Without the brake mounted (ideal active load, or no load) no brake torque, no drag.
+        self.T_c = 0.0 if self.no_load else self.brake.step(brake_cmd)
+        T_L = self.load_torque()
+        st = self.stage
+        if st is not None:
+            st.step(d_a, d_b, d_c, enable, T_L, self.T_c)
+            self.u_s = st.u_avg
+        elif enable:
             self.u_s = self.inverter.voltage(d_a, d_b, d_c)
-            self.motor.step(self.u_s, self.T_L, self.T_c)
+            self.motor.step(self.u_s, T_L, self.T_c)
         else:
             self.u_s = 0j
-            self.motor.step_open(self.T_L, self.T_c)
+            self.motor.step_open(T_L, self.T_c)
+        if self.thermal is not None:
+            self._k_thermal += 1
+            if self._k_thermal >= self._n_thermal:
+                self._k_thermal = 0
+                self._thermal_step()
+
+    def copper_losses(self) -> tuple[float, float]:
+        """Stator and rotor copper losses now (W): 1.5 R_s |i_s|^2, 1.5 R_R |psi_R/L_M - i_s|^2."""
+        m, p = self.motor, self.motor.params
+        i_r = m.psi_R / p.L_M - m.i_s
+        return 1.5 * p.R_s * abs(m.i_s) ** 2, 1.5 * p.R_R * abs(i_r) ** 2
+
+    def _thermal_step(self) -> None:
+        """The thermal model over the last THERMAL_PERIOD, heated by its mean copper losses
+        (from the power stage's energy integrals, or the losses now on the ideal path)."""
+        h = self._n_thermal * self.cfg.T_s
+        if self.stage is not None:
+            acc = self.stage.acc
+            P_s, P_r = (acc[2] - self._E_cu[0]) / h, (acc[3] - self._E_cu[1]) / h
+            self._E_cu = (acc[2], acc[3])
+        else:
+            P_s, P_r = self.copper_losses()
+        self.thermal.step(h, P_s, P_r)      # type: ignore[union-attr]
+        self._apply_params()
+
+    def _apply_params(self) -> None:
+        """The motor runs with the parameters at T_ref times the thermal factors (T2)."""
+        p = self.params
+        if self.thermal is not None:
+            f_s, f_r = self.thermal.factors
+            p = replace(p, R_s=p.R_s * f_s, R_R=p.R_R * f_r)
+        self.motor.set_params(p)
 
     def set_active_load(self, T_L: float) -> None:
         if self.active_load:
@@ -231,8 +330,10 @@ class Bench:
             return False    # a value the plant cannot be integrated with: refused, counted by the node
         if name == "u_dc":
             self.inverter.u_dc = value
+            if self.stage is not None:
+                self.stage.set_u_src(value)
         else:
             self.params = replace(self.params, **{name: value})
-            self.motor.set_params(self.params)
+            self._apply_params()
         return True
 

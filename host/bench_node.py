@@ -91,6 +91,9 @@ class BenchNode:
         seq = k & 0xFFFF
         t = self.t0 + k * self.T_s
         b = self.bench
+        if b.adc_delay:     # the sample-and-hold falls inside the period that starts now
+            f = self._next if self._next[0] == (k - 1) & 0xFFFF else self._active
+            b.set_adc_duties(f[1], f[2], f[3], 0 if self.state == SAFE else f[4])
         ia, ib, enc, torque, vdc = b.sample()
         m = self._meas_msg
         m.timestamp = t

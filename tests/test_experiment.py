@@ -12,7 +12,7 @@ import pytest
 
 from experiments import presets
 from hil import Experiment, ExperimentError, load_experiment
-from hil.experiment import BOARD_DEFAULT_U_DC, SCHEMA
+from hil.experiment import BOARD_DEFAULT, BOARD_DEFAULT_U_DC, SAME_AS_V_ON, SCHEMA
 
 PRESETS = sorted(presets())
 
@@ -102,8 +102,12 @@ def test_defaults_are_filled():
     exp = Experiment.from_dict(variant({"schedule": DROP}))
     for path, default in schema_leaves(SCHEMA):
         value = lookup(exp.config, path)
-        if default is not None and path != ("bench", "u_dc"):
+        if default is not None and default is not BOARD_DEFAULT and default is not SAME_AS_V_ON:
             assert value == default, path
+    # defaults resolved from other keys: the board's DC link and carrier, the diode drop from v_on
+    assert exp.config["bench"]["inverter"]["f_pwm"] == 10_000.0   # the DS1103 sample rate
+    assert exp.config["bench"]["inverter"]["v_on_diode"] == exp.config["bench"]["inverter"]["v_on"] == 0.0
+    assert exp.config["target"]["inverter_model"]["v_on_diode"] == 0.0
     assert exp.seed == 0 and exp.schedule == []
     assert exp.config["target"]["controller"]["alpha_psi"] == 30.0
     assert exp.config["bench"]["brake"]["T_drag"] == 0.04
