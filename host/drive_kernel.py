@@ -333,51 +333,47 @@ def min_pulse(d: float, t_min_f: float) -> float:
 
 @jitable
 def _load(st, par) -> tuple:
-    """The state and parameter arrays as the kernel's scalars and tuples."""
-    i_s = complex(st[0], st[1])
-    ps = complex(st[2], st[3])
-    acc = (st[7], st[8], st[9], st[10], st[11], complex(st[12], st[13]))
+    """The power stage's state and the parameter array as the kernel's scalars and tuples."""
+    acc = (st[1], st[2], st[3], st[4], st[5], complex(st[6], st[7]))
     prm = (par[0], par[1], par[2], par[3], par[4], par[5], par[6], par[7])
     sat = (par[9], par[10], par[11])
     dcl = (par[12], par[13], par[14])
-    return i_s, ps, st[4], st[5], st[6], acc, int(st[14]), prm, par[8], sat, dcl
+    return st[0], acc, int(st[8]), prm, par[8], sat, dcl
 
 
 @jitable
-def _store(st, i_s: complex, ps: complex, w: float, th: float, v: float, acc: tuple, stk: int) -> None:
-    st[0] = i_s.real
-    st[1] = i_s.imag
-    st[2] = ps.real
-    st[3] = ps.imag
-    st[4] = w
-    st[5] = th
-    st[6] = v
-    st[7] = acc[0]
-    st[8] = acc[1]
-    st[9] = acc[2]
-    st[10] = acc[3]
-    st[11] = acc[4]
-    st[12] = acc[5].real
-    st[13] = acc[5].imag
-    st[14] = stk
+def _store(st, v: float, acc: tuple, stk: int) -> complex:
+    """Write the power stage's state back; return the mean u_s over what was integrated."""
+    U0 = complex(st[6], st[7])
+    st[0] = v
+    st[1] = acc[0]
+    st[2] = acc[1]
+    st[3] = acc[2]
+    st[4] = acc[3]
+    st[5] = acc[4]
+    st[6] = acc[5].real
+    st[7] = acc[5].imag
+    st[8] = stk
+    return acc[5] - U0
 
 
-STATE_SIZE = 15
-"""``st``: i_s (re, im), psi_R (re, im), w_m, theta_m, v, E_dc, E_inv, E_cus, E_cur, E_mech,
-U_int (re, im), the clamped-phase mask."""
+STATE_SIZE = 9
+"""``st``, the power stage's own state: v, E_dc, E_inv, E_cus, E_cur, E_mech, U_int (re, im),
+the clamped-phase mask. The motor's state (i_s, psi_R, w_m, theta_m) is passed and returned."""
 PAR_SIZE = 22
 """``par``: prm (8), cT, sat (3), dcl (3), inv (5), n (n_sub or carrier periods per sample),
 and the sample period (averaged) or the carrier period (switching)."""
 
 
-def averaged_step(st, par, d_a: float, d_b: float, d_c: float, enable: int, T_L: float, T_c: float,
-                  t_end: float) -> None:
+def averaged_step(st, par, i_s: complex, ps: complex, w: float, th: float, d_a: float, d_b: float,
+                  d_c: float, enable: int, T_L: float, T_c: float, t_end: float) -> tuple:
     """One sample (``t_end`` = T_s, in ``par[20]`` RK4 intervals) or the first ``t_end`` of it
-    (one interval) with the averaged non-linear inverter; ``st`` is updated in place.
+    (one interval) with the averaged non-linear inverter; ``st`` is updated in place. Returns
+    (i_s, psi_R, w_m, theta_m, the integral of u_s over the interval).
 
     ``inv`` = par[15:20] = (t_d f_pwm, v_on, v_d, r_on, t_min f_pwm). Gates off (``enable`` =
     0): every leg in its dead-time window for the whole period (the diodes conduct or block)."""
-    i_s, ps, w, th, v, acc, stk, prm, cT, sat, dcl = _load(st, par)
+    v, acc, stk, prm, cT, sat, dcl = _load(st, par)
     tdf, v_on, v_d, r_on, tmf = par[15], par[16], par[17], par[18], par[19]
     if enable:
         wa = averaged_window(min_pulse(d_a, tmf), tdf, v_on, v_d)
@@ -391,7 +387,7 @@ def averaged_step(st, par, d_a: float, d_b: float, d_c: float, enable: int, T_L:
     for _ in range(n):
         i_s, ps, w, th, v, acc, stk = interval(h, i_s, ps, w, th, v, acc, stk, win, r_on, T_L, T_c,
                                                prm, cT, sat, dcl)
-    _store(st, i_s, ps, w, th, v, acc, stk)
+    return i_s, ps, w, th, _store(st, v, acc, stk)
 
 
 @jitable
@@ -431,14 +427,15 @@ def _edges(d: float, T_c: float, t_d: float) -> tuple:
     return t1, t2, t3, t4
 
 
-def switching_step(st, par, d_a: float, d_b: float, d_c: float, enable: int, T_L: float, T_c: float,
-                   t_end: float) -> None:
+def switching_step(st, par, i_s: complex, ps: complex, w: float, th: float, d_a: float, d_b: float,
+                   d_c: float, enable: int, T_L: float, T_c: float, t_end: float) -> tuple:
     """The switching inverter from the start of a sample (carrier valley) to ``t_end``: the
     centre-aligned carrier of period ``par[21]`` (``par[20]`` of them per sample), each leg's
     gate pattern from its duty with the dead time on every turn-on edge, the machine
     integrated over each interval between switching instants; ``st`` is updated in place.
+    Returns (i_s, psi_R, w_m, theta_m, the integral of u_s over the interval).
     ``inv`` = par[15:20] = (t_d, v_on, v_d, r_on, t_min)."""
-    i_s, ps, w, th, v, acc, stk, prm, cT, sat, dcl = _load(st, par)
+    v, acc, stk, prm, cT, sat, dcl = _load(st, par)
     t_d, v_on, v_d, r_on, t_min = par[15], par[16], par[17], par[18], par[19]
     n_pwm = int(par[20])
     T_c_pwm = par[21]
@@ -475,4 +472,4 @@ def switching_step(st, par, d_a: float, d_b: float, d_c: float, enable: int, T_L
                                                        T_c, prm, cT, sat, dcl)
             t = nxt
         t0 += T_c_pwm
-    _store(st, i_s, ps, w, th, v, acc, stk)
+    return i_s, ps, w, th, _store(st, v, acc, stk)

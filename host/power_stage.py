@@ -169,13 +169,14 @@ class PowerStage:
         self.psi_rated = psi_rated
         self.u_src = u_dc
         st = self._st = new(STATE_SIZE)
-        st[6] = u_dc
-        st[14] = 7 if motor.i_s == 0 else 0       # de-energised: every phase at zero current
+        st[0] = u_dc
+        st[8] = 7 if motor.i_s == 0 else 0        # de-energised: every phase at zero current
         self._look = new(STATE_SIZE)
         self.u_avg = 0j
+        self._inv_T_s = 1.0 / T_s
         self.adc_delay = inverter.adc_delay
         if self.kernel == "numba":      # compile (or load from the cache) now, not in the loop
-            self._kernel(np.zeros(STATE_SIZE), par, 0.5, 0.5, 0.5, 1, 0.0, 0.0, T_s)
+            self._kernel(np.zeros(STATE_SIZE), par, 0j, 0j, 0.0, 0.0, 0.5, 0.5, 0.5, 1, 0.0, 0.0, T_s)
 
     def _sync_params(self) -> None:
         """The motor's coefficients into the parameter array (again when they change)."""
@@ -188,41 +189,34 @@ class PowerStage:
     @property
     def v(self) -> float:
         """The DC-link voltage now (V)."""
-        return float(self._st[6])
+        return float(self._st[0])
 
     @property
     def stk(self) -> int:
         """Which phases are clamped at zero current (bit 0: a, 1: b, 2: c)."""
-        return int(self._st[14])
+        return int(self._st[8])
 
     @property
     def acc(self) -> tuple[float, float, float, float, float, complex]:
         """(E_dc, E_inv, E_cus, E_cur, E_mech) in J since the start, and the integral of u_s."""
         st = self._st
-        return (float(st[7]), float(st[8]), float(st[9]), float(st[10]), float(st[11]), complex(st[12], st[13]))
+        return (float(st[1]), float(st[2]), float(st[3]), float(st[4]), float(st[5]), complex(st[6], st[7]))
 
     def set_u_src(self, u_src: float) -> None:
         """A new source voltage (the bench's inverter.u_dc parameter)."""
         self.u_src = u_src
         self._par[14] = u_src
         if self.dc_link.capacitance <= 0.0:
-            self._st[6] = u_src
+            self._st[0] = u_src
 
     def step(self, d_a: float, d_b: float, d_c: float, enable: int, T_L: float, T_c: float) -> None:
         """Advance the motor and the power stage over one sample period with these duties."""
         m = self.motor
         if m._prm is not self._prm_seen:
             self._sync_params()
-        st = self._st
-        i, ps = m.i_s, m.psi_R
-        st[0], st[1], st[2], st[3], st[4], st[5] = i.real, i.imag, ps.real, ps.imag, m.w_m, m.theta_m
-        u0r, u0i = st[12], st[13]
-        self._kernel(st, self._par, d_a, d_b, d_c, enable, T_L, T_c, self.T_s)
-        m.i_s = complex(st[0], st[1])
-        m.psi_R = complex(st[2], st[3])
-        m.w_m = float(st[4])
-        m.theta_m = float(st[5])
-        self.u_avg = complex(st[12] - u0r, st[13] - u0i) / self.T_s
+        m.i_s, m.psi_R, m.w_m, m.theta_m, U = self._kernel(
+            self._st, self._par, m.i_s, m.psi_R, m.w_m, m.theta_m, d_a, d_b, d_c, enable, T_L, T_c, self.T_s)
+        self.u_avg = U * self._inv_T_s
 
     def current_at_adc(self, d_a: float, d_b: float, d_c: float, enable: int, T_L: float,
                        T_c: float) -> complex:
@@ -235,10 +229,8 @@ class PowerStage:
             self._sync_params()
         look = self._look
         look[:] = self._st
-        i, ps = m.i_s, m.psi_R
-        look[0], look[1], look[2], look[3], look[4], look[5] = i.real, i.imag, ps.real, ps.imag, m.w_m, m.theta_m
-        self._kernel(look, self._par, d_a, d_b, d_c, enable, T_L, T_c, self.adc_delay)
-        return complex(look[0], look[1])
+        return self._kernel(look, self._par, m.i_s, m.psi_R, m.w_m, m.theta_m, d_a, d_b, d_c, enable, T_L, T_c,
+                            self.adc_delay)[0]
 
     # -- energy bookkeeping (tests, metrics) --------------------------------------------
     def stored_energy(self) -> float:

@@ -208,7 +208,7 @@ def test_integration_over_the_switching_intervals_is_exact():
     ps = stage(InverterSpec(model="switching", dead_time=t_d), w_m=60.0)
     m = ps.motor
     m.reset(i_s=3.0 + 1.2j, psi_R=0.4 + 0.9j, w_m=60.0)
-    ps._st[14] = 0
+    ps._st[8] = 0
     d = [0.71, 0.38, 0.22]
     y = np.array([m.i_s.real, m.i_s.imag, m.psi_R.real, m.psi_R.imag, m.w_m])
     edges = [_edges(x, T_S, t_d) for x in d]
