@@ -280,6 +280,20 @@ class Bench:
                 self._k_thermal = 0
                 self._thermal_step()
 
+    def stats(self) -> dict:
+        """What the power stage and the motor went through (for metrics.json): the inverter model,
+        the energies (J) from the DC link, lost in the inverter and the copper, the DC link and
+        the winding temperatures at the end, the resistances the motor ran with."""
+        out: dict = {"inverter": self.cfg.inverter.model if self.stage is not None else "ideal",
+                     "u_dc_end": self.u_dc, "R_s_end": self.motor.params.R_s, "R_R_end": self.motor.params.R_R}
+        if self.stage is not None:
+            E_dc, E_inv, E_cus, E_cur, E_mech, _ = self.stage.acc
+            out.update(E_dc_J=E_dc, E_inverter_J=E_inv, E_copper_stator_J=E_cus, E_copper_rotor_J=E_cur,
+                       E_mechanical_J=E_mech)
+        if self.thermal is not None:
+            out.update(T_stator_end=self.thermal.T_stator, T_rotor_end=self.thermal.T_rotor)
+        return out
+
     def copper_losses(self) -> tuple[float, float]:
         """Stator and rotor copper losses now (W): 1.5 R_s |i_s|^2, 1.5 R_R |psi_R/L_M - i_s|^2."""
         m, p = self.motor, self.motor.params

@@ -137,7 +137,8 @@ class BenchNode:
                 "bad_frames": self.bad_frames, "params_refused": self.params_refused,
                 "state": self.state, "fault": self.fault,
                 "safe_at_sample": self.safe_at, "samples": self.k + 1,
-                "rx": {name: {**m.c.as_dict(), "last_seq": m.last} for name, m in self.rx.items()}}
+                "rx": {name: {**m.c.as_dict(), "last_seq": m.last} for name, m in self.rx.items()},
+                "plant": self.bench.stats()}
 
     def go_safe(self, fault: int, announce: bool = True) -> None:
         """Inverter gates off, motor coasts; latched. The heartbeat says so at once."""

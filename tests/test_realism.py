@@ -154,3 +154,7 @@ def test_the_switching_inverter_runs_in_the_loop(tmp_path: Path):
     assert r.run["experiment"]["bench"]["inverter"]["model"] == "switching"
     w = r.signals["Tru_Speed"][-3000:]          # 1.5-1.8 s, 0.5 s after the 15 rad/s step
     assert abs(float(np.mean(w)) - 15.0) < 1.5
+    plant = r.metrics["nodes"]["bench"]["plant"]  # what the power stage went through
+    assert plant["inverter"] == "switching" and 0.0 < plant["E_inverter_J"] < plant["E_dc_J"]
+    assert plant["u_dc_end"] < 620.0 and abs(plant["T_stator_end"] - 40.0) < 0.5    # sags; minutes to warm
+    assert plant["R_s_end"] > get_motor("alonge2014").R_s
