@@ -16,9 +16,10 @@ from firmware_model.estimators import Estimator, make_estimator
 from firmware_model.estimators.current_model import CurrentModelObserver
 from firmware_model.foc import FieldOrientedController, FocConfig
 from firmware_model.ifoc import IndirectOrientation
-from firmware_model.inverter_model import InverterModel, compensate_duty, model_voltage
+from fastpath import kernel_for
+from firmware_model.inverter_model import InverterModel, compensate_phases
 from firmware_model.machine_model import MotorModel
-from firmware_model.modulation import duties_to_voltage, pole_voltages_to_vector, svpwm_duties
+from firmware_model.modulation import duties_to_voltage, svpwm_duties
 from firmware_model.speed_sensor import EncoderSpeed
 
 _INV_SQRT3 = 0.5773502691896258
@@ -143,6 +144,10 @@ class TargetApplication:
         self._inv_prm = inv.params()
         self._inv_measured = inv.polarity == "measured"
         self._adv = 1.5 * T_s      # the duties of sample k apply over [t_k+1, t_k+2]: mid-period t_k + 1.5 T_s
+        # the three legs as one kernel (compiled with the fast extra), only when compensating
+        self._comp_kernel = kernel_for(compensate_phases, "auto")[0] if inv.compensate else compensate_phases
+        if inv.compensate:      # compile (or load from the cache) now, not in the loop
+            self._comp_kernel(0.5, 0.5, 0.5, 0.0, 0.0, 0.0, 100.0, *self._inv_prm)
         # Optional task timer injected by the node (the application itself has no clock):
         # per-estimator step times in ns, one entry per sample.
         self.clock: Callable[[], int] | None = None
@@ -303,12 +308,9 @@ class TargetApplication:
             p_b = -0.5 * p_alpha + _SQRT3_2 * p_beta
             p_c = -0.5 * p_alpha - _SQRT3_2 * p_beta
         dtf, v_on, v_d, r_on, band = self._inv_prm
-        d_a = self.d_a = compensate_duty(self.d_a, p_a, u_dc, dtf, v_on, v_d, r_on, band)
-        d_b = self.d_b = compensate_duty(self.d_b, p_b, u_dc, dtf, v_on, v_d, r_on, band)
-        d_c = self.d_c = compensate_duty(self.d_c, p_c, u_dc, dtf, v_on, v_d, r_on, band)
-        self.u_next = pole_voltages_to_vector(model_voltage(d_a, p_a, u_dc, dtf, v_on, v_d, r_on, band),
-                                              model_voltage(d_b, p_b, u_dc, dtf, v_on, v_d, r_on, band),
-                                              model_voltage(d_c, p_c, u_dc, dtf, v_on, v_d, r_on, band))
+        self.d_a, self.d_b, self.d_c, u_alpha, u_beta = self._comp_kernel(
+            self.d_a, self.d_b, self.d_c, p_a, p_b, p_c, u_dc, dtf, v_on, v_d, r_on, band)
+        self.u_next = complex(u_alpha, u_beta)
 
     def _next_state(self, psi_a: float, psi_b: float) -> int:
         state = self.state

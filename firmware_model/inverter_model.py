@@ -37,6 +37,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from fastpath import jitable
+
 POLARITIES = ("reference", "measured")
 
 
@@ -94,6 +96,7 @@ class InverterModel:
         return model_voltage(d, i, u_dc, *self.params())
 
 
+@jitable
 def compensate_duty(d: float, i: float, u_dc: float, dtf: float, v_on: float, v_d: float, r_on: float,
                     band: float) -> float:
     """The duty d' for which the model (eqs. 1-4) gives the ideal pole voltage d u_dc, eqs. (5)-(6).
@@ -121,6 +124,7 @@ def compensate_duty(d: float, i: float, u_dc: float, dtf: float, v_on: float, v_
     return 0.0 if d < 0.0 else (1.0 if d > 1.0 else d)
 
 
+@jitable
 def model_voltage(d: float, i: float, u_dc: float, dtf: float, v_on: float, v_d: float, r_on: float,
                   band: float) -> float:
     """The model's period-average pole voltage (V, to the negative rail) of the duty ``d``
@@ -149,3 +153,20 @@ def model_voltage(d: float, i: float, u_dc: float, dtf: float, v_on: float, v_d:
     u_p = e_p * (u_dc - v_on) - (1.0 - e_p) * v_d - r_i
     u_m = e_m * (u_dc + v_d) + (1.0 - e_m) * v_on - r_i
     return u_m + 0.5 * (1.0 + s) * (u_p - u_m)
+
+
+
+def compensate_phases(d_a: float, d_b: float, d_c: float, i_a: float, i_b: float, i_c: float, u_dc: float,
+                      dtf: float, v_on: float, v_d: float, r_on: float, band: float) -> tuple:
+    """The three legs at once, as a kernel (:mod:`fastpath`): the compensated duties (6) of the
+    phases with polarity currents i_a, i_b, i_c, and the firmware's reconstruction of the voltage
+    they make, the amplitude-invariant Clarke transform of the model's pole voltages (1)-(4).
+    Returns (d_a', d_b', d_c', u_alpha, u_beta)."""
+    d_a = compensate_duty(d_a, i_a, u_dc, dtf, v_on, v_d, r_on, band)
+    d_b = compensate_duty(d_b, i_b, u_dc, dtf, v_on, v_d, r_on, band)
+    d_c = compensate_duty(d_c, i_c, u_dc, dtf, v_on, v_d, r_on, band)
+    u_a = model_voltage(d_a, i_a, u_dc, dtf, v_on, v_d, r_on, band)
+    u_b = model_voltage(d_b, i_b, u_dc, dtf, v_on, v_d, r_on, band)
+    u_c = model_voltage(d_c, i_c, u_dc, dtf, v_on, v_d, r_on, band)
+    # the arithmetic of modulation.pole_voltages_to_vector (to the bit)
+    return d_a, d_b, d_c, (2.0 * u_a - u_b - u_c) / 3.0, (u_b - u_c) / 3.0 * 1.7320508075688772

@@ -162,3 +162,41 @@ def test_a_bad_kernel_option_in_an_experiment_names_the_estimator(tmp_path):
     d["target"]["estimator_options"] = {"eckf": {"kernel": "gpu"}}
     with pytest.raises(HilError, match="estimator 'eckf': kernel must be one of auto, python, numba"):
         run_experiment(Experiment.from_dict(d, "x.toml").truncated(0.01), tmp_path)
+
+
+@needs_numba
+@pytest.mark.parametrize("model", ["averaged", "switching"])
+def test_power_stage_kernel_compiled_is_the_python_one(model):
+    """The bench's power-stage kernel (dead time, drops, clamping, DC link, saturation) compiled
+    and in Python: the same trajectory to rounding over 300 samples of a start-up."""
+    from host.power_stage import DcLinkSpec, InverterSpec, PowerStage, SaturationSpec
+    mp = get_motor("alonge2014")
+    out = []
+    for kern in ("python", "numba"):
+        m = InductionMotor(mp, 1e-4, kernel=kern)
+        ps = PowerStage(m, 1e-4, 620.0, 1.0, InverterSpec(model=model, dead_time=2e-6, v_on=1.5,
+                                                          v_on_diode=1.2, r_on=0.05, min_pulse=1e-6),
+                        DcLinkSpec(1e-3, 0.5), SaturationSpec(enabled=True), kernel=kern)
+        assert ps.kernel == kern
+        traj = []
+        for k in range(300):
+            th = 2 * math.pi * 20 * k * 1e-4
+            ps.step(*[0.5 + 0.2 * math.cos(th - x * 2 * math.pi / 3) for x in range(3)], 1, 0.5, 0.02)
+            traj.append((m.i_s, m.psi_R, m.w_m, ps.v, ps.stk))
+        out.append(traj)
+    for a, b in zip(*out, strict=True):
+        assert a[4] == b[4]
+        assert abs(a[0] - b[0]) < 1e-9 and abs(a[1] - b[1]) < 1e-9 and abs(a[2] - b[2]) < 1e-9
+        assert abs(a[3] - b[3]) < 1e-9
+
+
+@needs_numba
+def test_compensation_kernel_compiled_is_the_python_one():
+    from firmware_model.inverter_model import compensate_phases
+    fast = fastpath.compiled(compensate_phases)
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        d = list(rng.uniform(-0.1, 1.1, 3))
+        i = list(rng.normal(0, 0.3, 3))
+        args = (*d, *i, float(rng.uniform(50, 700)), 0.02, 1.3, 1.1, 0.04, 0.1)
+        assert fast(*args) == pytest.approx(compensate_phases(*args), abs=1e-12)
