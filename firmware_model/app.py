@@ -11,12 +11,12 @@ from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+from fastpath import kernel_for
 from firmware_model.boards import BoardProfile
 from firmware_model.estimators import Estimator, make_estimator
 from firmware_model.estimators.current_model import CurrentModelObserver
 from firmware_model.foc import FieldOrientedController, FocConfig
 from firmware_model.ifoc import IndirectOrientation
-from fastpath import kernel_for
 from firmware_model.inverter_model import InverterModel, compensate_phases
 from firmware_model.machine_model import MotorModel
 from firmware_model.modulation import duties_to_voltage, svpwm_duties

@@ -243,10 +243,11 @@ def interval(h: float, i_s: complex, ps: complex, w: float, th: float, v: float,
              stk: int, win: tuple, r_on: float, T_L: float, T_c: float, prm: tuple, cT: float,
              sat: tuple, dcl: tuple) -> tuple:
     """Integrate over h with the windows ``win`` held: RK4, ended early at a phase-current zero
-    crossing (the phase clamps) or a speed zero crossing (the shaft stops, stick test).
-    Returns (i_s, psi_R, w_m, theta_m, v, acc, stk)."""
+    crossing (the phase clamps) or a speed zero crossing (the shaft stops, stick test), then on
+    from there; after ``_MAX_EVENTS`` events the rest of h is one step. The whole of h is always
+    integrated. Returns (i_s, psi_R, w_m, theta_m, v, acc, stk)."""
     t = 0.0
-    for _ in range(_MAX_EVENTS):
+    for n_ev in range(_MAX_EVENTS + 1):
         rest = h - t
         if rest <= 1e-15 * h:
             break
@@ -272,7 +273,7 @@ def interval(h: float, i_s: complex, ps: complex, w: float, th: float, v: float,
                 f = w / (w - w1)
                 if f < frac:
                     frac, which = f, 3
-        if which < 0:
+        if which < 0 or n_ev == _MAX_EVENTS:      # no event (or too many: the rest in one step)
             i_s, ps, w, th, v, acc = i1, p1, w1, t1, v1, a1
             i_s, stk = _recheck_clamped(i_s, ps, w, v, win, r_on, stk, load, mech, prm, sat, dcl)
             break
@@ -301,7 +302,7 @@ def interval(h: float, i_s: complex, ps: complex, w: float, th: float, v: float,
         else:
             i_s = _zero_phase(i_s, which)
             stk |= 1 << which
-            if (stk & 7) != 0 and ((stk & 1) + ((stk >> 1) & 1) + ((stk >> 2) & 1)) >= 2:
+            if (stk & 1) + ((stk >> 1) & 1) + ((stk >> 2) & 1) >= 2:     # two at zero: all three are
                 i_s = 0j
                 stk = 7
     return i_s, ps, w, th, v, acc, stk

@@ -346,3 +346,19 @@ def test_bench_resistances_follow_the_winding_temperature():
     for _ in range(200):            # 20 ms, two thermal updates: cools towards 20 degC
         b.advance(0.5, 0.5, 0.5, 1, 0.0)
     assert b.thermal.T_stator < 70.0 and b.motor.params.R_s < p.R_s * (1 + 3.93e-3 * 50.0)
+
+
+@pytest.mark.parametrize("model", ["averaged", "switching"])
+def test_every_period_is_integrated_whole_through_clamping_events(model):
+    """A low-amplitude drive whose currents clamp at zero over and over: the shaft angle (speed
+    held by a huge inertia) still advances by w_m T_s every sample, so no part of a period is lost
+    to the event handling; and phases do clamp."""
+    ps = stage(InverterSpec(model=model, dead_time=2e-6, v_on=1.5, v_on_diode=1.2), J=1e9, w_m=20.0)
+    m = ps.motor
+    clamped = 0
+    for k in range(2000):
+        th0, w0 = m.theta_m, m.w_m
+        ps.step(*sine_duties(k, 15.0, 0.03), 1, 0.0, 0.0)
+        assert m.theta_m - th0 == pytest.approx(0.5 * (w0 + m.w_m) * T_S, rel=1e-9)
+        clamped += ps.stk != 0
+    assert clamped > 100
