@@ -1,9 +1,10 @@
 """Performance as ratios measured in the same run, never absolute times (issue 8).
 
-Each figure is the best of a few repetitions, and each threshold sits well inside the ratio
-measured on the project's 2-core machine (in the comments), so that a loaded CI machine does
-not fail them while a regression of the fast paths does. ``benchmarks/suite.py`` has the
-figures themselves.
+Each figure is the best of a few repetitions of this process's CPU time (``time.process_time``:
+other processes on a busy machine take turns on the cores but do not add to it), and each
+threshold sits well inside the ratio measured on the project's 2-core machine (in the
+comments), so that a loaded CI machine does not fail them while a regression of the fast paths
+does. ``benchmarks/suite.py`` has the figures themselves.
 """
 
 from __future__ import annotations
@@ -33,11 +34,12 @@ WANG = firmware_model_of(get_motor("wang2016"), {})
 
 
 def _best(fn, repeat: int = 3) -> float:
+    """The least CPU time of this process over ``repeat`` calls of fn (s)."""
     best = math.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best
 
 
@@ -126,21 +128,23 @@ def test_the_rig_costs_a_bounded_multiple_of_the_bare_algorithms(monkeypatch):
 
 
 def test_cost_is_linear_and_memory_flat_in_the_run_length():
-    """0.4 s against 1.6 s of the ECKF bench: the loop's wall time scales with the samples
-    (ratio ~4) and the peak of Python's heap (tracemalloc: numpy's buffers included) does not
+    """0.4 s against 1.6 s of the ECKF bench: the CPU time of a simulated second is the same in
+    both (the cost scales with the samples; the fixed cost taken off by a 0.1 s run) and the peak of Python's heap (tracemalloc: numpy's buffers included) does not
     grow with them (the decoded rows are on disk; measured x1.0-1.1, x1.9 before issue 8)."""
     exp = load_experiment("eckf_exp_fig7")
-    walls, peaks = [], []
-    for d in (0.4, 1.6):
-        best = math.inf
-        for _ in range(2):
-            with tempfile.TemporaryDirectory() as tmp:
-                best = min(best, run_experiment(exp.truncated(d), tmp).metrics["wall_time_s"])
-        walls.append(best)
+
+    def run(d: float) -> None:
         with tempfile.TemporaryDirectory() as tmp:
-            tracemalloc.start()
             run_experiment(exp.truncated(d), tmp)
-            peaks.append(tracemalloc.get_traced_memory()[1])
-            tracemalloc.stop()
-    assert 2.8 < walls[1] / walls[0] < 5.5
+    # CPU time of whole runs; the 0.1 s run's takes the fixed cost (set-up, results) off the others:
+    # the cost of a simulated second from 0.1 to 0.4 s and from 0.1 to 1.6 s
+    t01 = _best(lambda: run(0.1), 2)
+    c_short, c_long = ((_best(lambda d=d: run(d), 2) - t01) / (d - 0.1) for d in (0.4, 1.6))
+    peaks = []
+    for d in (0.4, 1.6):
+        tracemalloc.start()
+        run(d)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert 0.7 < c_long / c_short < 1.375       # the band of 2.8-5.5 for 4x the samples
     assert peaks[1] / peaks[0] < 1.35
