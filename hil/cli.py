@@ -84,7 +84,7 @@ def _parser() -> argparse.ArgumentParser:
     v = sub.add_parser("vcan", help="bring a SocketCAN vcan interface with CAN FD up or down")
     v.add_argument("action", choices=["up", "down", "status"])
     v.add_argument("iface", nargs="?", default="vcan0")
-    sub.add_parser("list", help="list the shipped experiment presets")
+    sub.add_parser("list", help="list the shipped experiment presets and realism profiles")
     d = sub.add_parser("decode", help="print the decoded frames of a trace file")
     d.add_argument("trace", type=Path, help="BLF, ASC, candump .log, or any python-can log file")
     d.add_argument("--dbc", type=Path, default=DBC_PATH)
@@ -335,6 +335,12 @@ def cmd_list(a: argparse.Namespace) -> int:
         print(f"{name:28s} {d.get('board', '?'):7s} {d.get('motor', '?'):11s} {d.get('duration', '?')} s")
         if desc:
             print(f"    {desc}")
+    from hil.experiment import profiles
+    print("\nrealism profiles (profile = \"NAME\" in an experiment; docs/realism.md):")
+    for name, path in profiles().items():
+        with open(path, "rb") as f:
+            desc = " ".join(str(tomllib.load(f).get("description", "")).split())
+        print(f"{name}\n    {desc}")
     return 0
 
 

@@ -70,8 +70,11 @@ def runs(tmp_path_factory) -> dict[str, Path]:
 def test_list():
     r = hil("list")
     assert r.returncode == 0 and not r.stderr
-    listed = {line.split()[0] for line in r.stdout.splitlines() if line and not line[0].isspace()}
+    shown, _, prof = r.stdout.partition("\nrealism profiles")
+    listed = {line.split()[0] for line in shown.splitlines() if line and not line[0].isspace()}
     assert listed == set(presets()) >= {"eckf_sensored_step", "hgo_sensored_step"}
+    named = {line.split()[0] for line in prof.splitlines()[1:] if line and not line[0].isspace()}
+    assert named == {"ds1103_realistic", "ds1104_realistic"}
     assert re.search(r"^eckf_sensored_step\s+DS1103\s+alonge2014\s+3\.0 s$", r.stdout, re.M)
     assert re.search(r"^hgo_sensored_step\s+DS1104\s+wang2016\s+3\.5 s$", r.stdout, re.M)
 

@@ -129,8 +129,9 @@ def test_the_rig_costs_a_bounded_multiple_of_the_bare_algorithms(monkeypatch):
 
 def test_cost_is_linear_and_memory_flat_in_the_run_length():
     """0.4 s against 1.6 s of the ECKF bench: the CPU time of a simulated second is the same in
-    both (the cost scales with the samples; the fixed cost taken off by a 0.1 s run) and the peak of Python's heap (tracemalloc: numpy's buffers included) does not
-    grow with them (the decoded rows are on disk; measured x1.0-1.1, x1.9 before issue 8)."""
+    both (the cost scales with the samples; the fixed cost taken off by a 0.1 s run) and the
+    peak of Python's heap (tracemalloc: numpy's buffers included) does not grow with them (the
+    decoded rows are on disk; measured x1.0-1.1, x1.9 before issue 8)."""
     exp = load_experiment("eckf_exp_fig7")
 
     def run(d: float) -> None:
