@@ -34,6 +34,8 @@ def slug(label: str) -> str:
 def summary_row(label: str, settings: dict[str, Any], run_dir: Path, m: dict[str, Any],
                 window: str | None) -> dict[str, Any]:
     est = m["estimation"]
+    if window and window not in est.get("windows", {}):
+        window = None       # a shortened run (--duration) ends before the window: its steady state
     src = est["windows"][window] if window else est["steady"]
     errors = {}
     for name, d in src.items():
@@ -73,7 +75,9 @@ def run_sweep(exp: Experiment, out_dir: str | Path, *, figures: bool = False, lo
             f"{n} speed err {e['speed_mean']:+.3f}+-{e['speed_std']:.3f} rad/s, "
             f"flux err {e['flux_mean']:+.4f}+-{e['flux_std']:.4f} Wb"
             for n, e in rows[-1]["errors"].items() if e["speed_mean"] is not None))
-    summary = {"experiment": exp.name, "sweep": True, "source": exp.source, "window": window or "steady",
+    used = {r["window"] for r in rows}     # the window the rows could use (a shortened run: steady)
+    summary = {"experiment": exp.name, "sweep": True, "source": exp.source,
+               "window": used.pop() if len(used) == 1 else (window or "steady"),
                "paper": exp.config["paper"], "rows": rows, "wall_time_s": time.perf_counter() - t0}
     (out / "metrics.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
     run = {"experiment": exp.to_dict(), "source": exp.source, "variants": [r["dir"] for r in rows],

@@ -52,3 +52,14 @@ def test_sweep_runs_every_variant_and_summarises(tmp_path):
     nominal, detuned = (r["errors"]["current_model"]["flux_mean"] for r in rows)
     assert abs(detuned) > 10 * abs(nominal)
     assert (tmp_path / "sweep.png").stat().st_size > 10_000
+
+
+def test_a_shortened_sweep_that_ends_before_its_window_reports_the_steady_state(tmp_path):
+    """``--duration`` shorter than the summary's window: the variants run, the summary says
+    which statistics it has (the steady state), no traceback."""
+    exp = Experiment.from_dict(_base(sweep={"variants": [{"label": "a", "set": {}},
+                                                         {"label": "b", "set": {"seed": 2}}]}))
+    res = run_sweep(exp, tmp_path, log=lambda *a: None, duration=0.15)
+    rows = res.summary["rows"]
+    assert len(rows) == 2 and all(r["window"] == "steady" and r["errors"] for r in rows)
+    assert res.summary["window"] == "steady"
