@@ -29,8 +29,9 @@ from host.bench import Bench
 PRESETS = ("eckf_sensored_step", "hgo_sensored_step")
 
 
-def plain_loop(exp: Experiment) -> float:
-    """Wall time of the bare algorithms: the same plant and firmware, no bus, no logging."""
+def plain_loop(exp: Experiment, clock=time.perf_counter) -> float:
+    """Time of the bare algorithms' loop (wall, or the ``clock`` given, e.g. ``time.process_time``):
+    the same plant and firmware, no bus, no logging."""
     board = get_board(exp.board)
     bench = Bench(build.bench_config(exp, board))
     app = TargetApplication(build.target_config(exp, board))
@@ -38,7 +39,7 @@ def plain_loop(exp: Experiment) -> float:
     events = {round(e.t / board.T_s): e for e in exp.schedule}
     mode, w, psi, load = 0, 0.0, 0.0, 0.0
     duty = (0.5, 0.5, 0.5, 0, 0.0)
-    t0 = time.perf_counter()
+    t0 = clock()
     for k in range(n):
         e = events.get(k)
         if e is not None:
@@ -53,7 +54,7 @@ def plain_loop(exp: Experiment) -> float:
         app.telemetry()
         bench.advance(*duty)
         duty = (app.d_a, app.d_b, app.d_c, app.enable, app.brake_cmd)
-    return time.perf_counter() - t0
+    return clock() - t0
 
 
 def main() -> None:

@@ -182,6 +182,7 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
     k = 0
     bar = Progress(n, enabled=progress, label=exp.name)
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     started = time.time()
     main = threading.current_thread() is threading.main_thread()
     old_term = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
@@ -246,8 +247,9 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
             b.shutdown()
         bar.close()
     wall = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0
     rec = RunRecord(
-        tables=recorder.tables(), frame_ids=dict(recorder.frame_ids), samples=k, planned=n, wall=wall,
+        tables=recorder.tables(), frame_ids=dict(recorder.frame_ids), samples=k, planned=n, wall=wall, cpu=cpu,
         ended=ended, started=started, turnarounds=np.frombuffer(target.turnarounds, dtype=float),
         overruns=target.overruns, slots=app.telemetry_slots(),
         estimator_ns={e.name: np.frombuffer(ts, dtype=float)
@@ -357,6 +359,7 @@ class RunRecord:
     bus: dict[str, Any]
     extra: dict[str, Any] = field(default_factory=dict)
     error: str | None = None
+    cpu: float | None = None     # CPU time of the loop's process (one process only), s
 
 
 def write_results(out: Path, exp: Experiment, rec: RunRecord, codec: RigCodec, trace: Path,
@@ -379,6 +382,7 @@ def write_results(out: Path, exp: Experiment, rec: RunRecord, codec: RigCodec, t
         "samples": n_done,
         "sim_time_s": sim_time,
         "wall_time_s": rec.wall,
+        "cpu_time_s": rec.cpu,
         "real_time_factor": sim_time / rec.wall if rec.wall > 0 else None,
         "speed_tracking": metrics.speed_tracking(sig, settle) if n_done else {},
         "estimation": metrics.estimation(sig, settle, rec.slots, exp.config["metrics"]["windows"],

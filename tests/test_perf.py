@@ -113,17 +113,18 @@ def test_compiled_kernels_beat_the_python_kernels():
 
 def test_the_rig_costs_a_bounded_multiple_of_the_bare_algorithms(monkeypatch):
     """Bus, codec, E2E and logging on top of the same plant and firmware objects (the plain
-    loop of benchmarks/realtime.py): measured 2.0-2.5x on the Python kernels (5x before issue 8)."""
+    loop of benchmarks/realtime.py): measured 2.0-2.5x on the Python kernels (5x before issue 8);
+    2.7-3.3x in CPU time on the slower VM of 2026-12-15, quiet or with both cores busy."""
     import sys
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from realtime import plain_loop
     monkeypatch.setenv("HIL_KERNELS", "python")
     exp = load_experiment("eckf_sensored_step").truncated(0.4)
-    plain = min(plain_loop(exp) for _ in range(3))
-    rig = math.inf
-    for _ in range(3):
+    plain = rig = math.inf
+    for _ in range(5):      # the loops' CPU time, interleaved: a busy spell hits both
+        plain = min(plain, plain_loop(exp, clock=time.process_time))
         with tempfile.TemporaryDirectory() as tmp:
-            rig = min(rig, run_experiment(exp, tmp).metrics["wall_time_s"])
+            rig = min(rig, run_experiment(exp, tmp).metrics["cpu_time_s"])
     assert rig / plain < 3.5
 
 
