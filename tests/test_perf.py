@@ -54,7 +54,9 @@ def _steps(est, n: int = 3000):
 
 def test_batched_blf_writer_beats_the_stock_writer():
     """BatchBLFWriter against can.BLFWriter on the same 20000 frames, without compression (the
-    writers' own work; zlib is the same for both): measured ~4x. With the rig's level 1, 1.9x."""
+    writers' own work; zlib is the same for both): measured ~4x at issue 8, 1.85-3.1x on the VM of
+    2026-12-15 (the same code before and after issue 12; > 2 failed there quiet and loaded). The
+    bound 1.5 holds on both and fails if the batched path falls back to the stock one's cost (~1)."""
     r = random.Random(2)
     msgs = [can.Message(timestamp=1e-4 * k, arbitration_id=0x80 + (k % 4) * 16, data=r.randbytes(16),
                         is_fd=True, bitrate_switch=True, check=False) for k in range(20000)]
@@ -70,7 +72,11 @@ def test_batched_blf_writer_beats_the_stock_writer():
             for i in range(0, len(msgs), 4096):
                 w.write_batch(msgs[i:i + 4096])
             w.stop()
-        assert _best(stock) / _best(batched) > 2.0
+        t_stock = t_batched = math.inf
+        for _ in range(7):      # interleaved: a busy spell hits both
+            t_stock = min(t_stock, _best(stock, 1))
+            t_batched = min(t_batched, _best(batched, 1))
+        assert t_stock / t_batched > 1.5
 
 
 def test_in_process_bus_beats_pythons_can_stock_virtual_bus():
