@@ -144,9 +144,10 @@ def test_rig_on_vcan0_matches_one_process_and_candump_sees_it(tmp_path):
         return out
     dumped, ours = frames(log), frames(tmp_path / "multi" / "trace.log")
     # candump listened before the rig's logger opened its socket: the logger's frames are one
-    # contiguous run of candump's, nothing missing or reordered inside it.
-    i = dumped.index(ours[0])
-    assert dumped[i:i + len(ours)] == ours and len(ours) > 4000
+    # contiguous run of candump's, nothing missing or reordered inside it. The first frame can
+    # be a heartbeat that candump saw, identical, before the logger was there: try each.
+    starts = [j for j, fr in enumerate(dumped) if fr == ours[0]]
+    assert len(ours) > 4000 and any(dumped[j:j + len(ours)] == ours for j in starts)
     r = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC_PATH)],
                        input=log.read_text(), capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and r.stdout.count("BENCH_Meas(") == 1200
