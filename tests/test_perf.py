@@ -95,9 +95,11 @@ def test_in_process_bus_beats_pythons_can_stock_virtual_bus():
 def test_eckf_forms_and_the_ekf5():
     """The Hermitian ECKF against its dense form (~2.4x), the dense ECKF against the EKF5 (the
     paper's 35 % claim, ~2.6x here), on the Python kernels."""
-    herm = _best(_steps(ECKF(ALONGE, 1e-4, kernel="python")))
-    dense = _best(_steps(ECKF(ALONGE, 1e-4, form="dense")))
-    ekf5 = _best(_steps(EKF5(ALONGE, 1e-4)))
+    runs = (_steps(ECKF(ALONGE, 1e-4, kernel="python")), _steps(ECKF(ALONGE, 1e-4, form="dense")),
+            _steps(EKF5(ALONGE, 1e-4)))
+    herm = dense = ekf5 = math.inf
+    for _ in range(7):      # interleaved: a busy spell (or a stolen vCPU) hits all three
+        herm, dense, ekf5 = min(herm, _best(runs[0], 1)), min(dense, _best(runs[1], 1)), min(ekf5, _best(runs[2], 1))
     assert dense / herm > 1.4
     assert ekf5 / dense > 1.5
 
@@ -107,7 +109,10 @@ def test_hgo_kernel_beats_the_numpy_form():
     fast = HighGainObserver(WANG, 2.5e-4, kernel="python")
     ref = HighGainObserver(WANG, 2.5e-4, kernel="python")
     ref.step = lambda i_a, i_b, u_a, u_b, *_: ref.step_reference(ref.z, i_a, i_b, u_a, u_b)
-    assert _best(_steps(ref, 1500)) / _best(_steps(fast, 1500)) > 2.0
+    t_ref = t_fast = math.inf
+    for _ in range(7):      # interleaved
+        t_ref, t_fast = min(t_ref, _best(_steps(ref, 1500), 1)), min(t_fast, _best(_steps(fast, 1500), 1))
+    assert t_ref / t_fast > 2.0
 
 
 @pytest.mark.skipif(not fastpath.numba_available(), reason="numba not installed (the fast extra)")
