@@ -11,6 +11,10 @@
    designed for one period (``output_delay = 1``): the speed-tracking and estimation errors in
    the steady state, and how many duties came late. ``--full`` runs the presets' whole duration
    (eckf_exp_fig7 is 17 s); else the first ``--delay-duration`` seconds.
+3. Wires (``--only wires``): the wires alone. The calls a preset's run makes on its
+   :class:`~hil.interfaces.wire.Wires` (each frame queued, each channel run) are recorded, then
+   replayed on fresh wires whose receivers do nothing: the emulation's own cost per sample,
+   without the rig around it, beside the loop's ideal-bus cost per sample of the same run.
 """
 
 from __future__ import annotations
@@ -20,11 +24,15 @@ import json
 import math
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
+from can import Message
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import hil.interfaces.wire as wire_mod
 from hil import load_experiment
 from hil.running.inprocess import run_experiment
 
@@ -65,6 +73,82 @@ def cost(repeat: int, duration: float) -> dict[str, Any]:
     return out
 
 
+def _record_calls(name: str, duration: float) -> tuple[list[tuple], Any, dict[int, int], int]:
+    """The Wires calls of one run: ("s", sender, id, data, ready), ("u", t), ("r", channel, t, stop)."""
+    calls: list[tuple] = []
+    senders: dict[int, int] = {}
+    made: list[Any] = []
+    submit, until, run = wire_mod.Wires.submit, wire_mod.Wires.run_until, wire_mod.WireChannel.run
+    init = wire_mod.Wires.__init__
+
+    def rec_init(self: Any, channels: Any, route: Any) -> None:
+        init(self, channels, route)
+        made.append((channels, dict(route)))
+
+    def rec_submit(self: Any, sender: Any, deliver: Any, msg: Any, data: bytes, ready: float) -> bool:
+        calls.append(("s", senders.setdefault(id(sender), len(senders)), msg.arbitration_id, bytes(data),
+                      msg.is_fd, msg.bitrate_switch, ready))
+        return submit(self, sender, deliver, msg, data, ready)
+
+    def rec_until(self: Any, t: float) -> None:
+        calls.append(("u", t))
+        until(self, t)
+
+    def rec_run(self: Any, t: float, stop_id: int = -1) -> bool:
+        if stop_id >= 0:
+            calls.append(("r", self.index, t, stop_id))
+        return run(self, t, stop_id)
+
+    wire_mod.Wires.__init__, wire_mod.Wires.submit = rec_init, rec_submit
+    wire_mod.Wires.run_until, wire_mod.WireChannel.run = rec_until, rec_run
+    try:
+        m = _run(_variant(name, duration))
+    finally:
+        wire_mod.Wires.__init__, wire_mod.Wires.submit = init, submit
+        wire_mod.Wires.run_until, wire_mod.WireChannel.run = until, run
+    channels, route = made[-1]
+    return calls, channels, route, m["samples"]
+
+
+def _replay(calls: list[tuple], channels: Any, route: dict[int, int]) -> float:
+    """CPU seconds to replay ``calls`` on fresh wires (receivers that do nothing)."""
+    w = wire_mod.Wires(channels, route)
+    senders = [object() for _ in range(16)]
+    msgs = iter([Message(arbitration_id=c[2], data=c[3], is_fd=c[4], bitrate_switch=c[5], check=False)
+                 for c in calls if c[0] == "s"])
+
+    def deliver(msg: Any) -> None:
+        pass
+
+    sub, until, chans = w.submit, w.run_until, w.channels
+    t0 = time.process_time()
+    for c in calls:
+        if c[0] == "s":
+            sub(senders[c[1]], deliver, next(msgs), c[3], c[6])
+        elif c[0] == "u":
+            until(c[1])
+        else:
+            chans[c[1]].run(c[2], c[3])
+    until(math.inf)
+    return time.process_time() - t0
+
+
+def wires_alone(repeat: int, duration: float) -> dict[str, Any]:
+    out = {}
+    for name in COST:
+        calls, channels, route, n = _record_calls(name, duration)
+        frames = sum(1 for c in calls if c[0] == "s")
+        ideal = min(_run(_variant(name, duration, wire_time=False))["cpu_time_s"] for _ in range(repeat))
+        alone = min(_replay(calls, channels, route) for _ in range(max(repeat, 3)))
+        out[name] = {"samples": n, "frames": frames, "wires_us_per_sample": alone / n * 1e6,
+                     "wires_us_per_frame": alone / frames * 1e6, "loop_ideal_us_per_sample": ideal / n * 1e6,
+                     "wires_over_loop": alone / ideal}
+        print(f"{name}: the wires alone {alone / n * 1e6:.1f} us/sample ({alone / frames * 1e6:.2f} us/frame, "
+              f"{frames / n:.1f} frames/sample), the loop on an ideal bus {ideal / n * 1e6:.1f} us/sample: "
+              f"{alone / ideal:.3f} of it", flush=True)
+    return out
+
+
 def _errors(m: dict[str, Any]) -> dict[str, Any]:
     st = m["estimation"].get("steady", {})
     est = {k: v["speed_error"]["rms"] for k, v in st.items() if isinstance(v, dict) and "speed_error" in v}
@@ -99,11 +183,13 @@ def main() -> int:
     ap.add_argument("--cost-duration", type=float, default=1.0)
     ap.add_argument("--delay-duration", type=float, default=3.0)
     ap.add_argument("--full", action="store_true")
-    ap.add_argument("--only", choices=("cost", "delay"))
+    ap.add_argument("--only", choices=("cost", "delay", "wires"))
     a = ap.parse_args()
     res: dict[str, Any] = {}
     if a.only in (None, "cost"):
         res["cost"] = cost(a.repeat, a.cost_duration)
+    if a.only in (None, "wires"):
+        res["wires"] = wires_alone(a.repeat, a.cost_duration)
     if a.only in (None, "delay"):
         res["delay"] = delay(None if a.full else a.delay_duration)
     if a.json:

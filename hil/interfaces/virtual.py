@@ -139,6 +139,7 @@ class LockstepVirtualBus(VirtualBus):
             chan[chan.index(old)] = self.queue
         self._apply_filters(self._filters)      # can_filters given to the constructor
         self.wire = WIRES.get(self.channel_id)
+        self._deliver_to = self._deliver       # bound once: the wire calls it for every frame
 
     def send(self, msg: Message, timeout: float | None = None) -> None:
         if not self._open:
@@ -147,7 +148,7 @@ class LockstepVirtualBus(VirtualBus):
         data = bytes(msg.data)
         wire = self.wire
         if wire is not None:
-            wire.submit(self, self._deliver, _copy(msg, ts, data, True), data, ts)
+            wire.submit(self, self._deliver_to, _copy(msg, ts, data, True), data, ts)
             return
         self._fanout(msg, ts, data, None)
 

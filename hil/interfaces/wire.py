@@ -32,7 +32,14 @@ Each channel keeps, in memory that does not grow with the frames, what the bus m
 latency (queued to end of frame: queueing plus wire time) and a histogram of it in 1 us bins
 (for percentiles; the last bin holds the rest), the summed wire time; and the busy time in each
 10 ms window (a frame counts in the window it starts in, as can-utils' canbusload counts frames
-per interval).
+per interval). The per-frame figures are appended to a flat buffer on the hot path and folded
+into the per-ID statistics with numpy every :data:`FOLD` frames and when they are read.
+
+The hot path is lean on purpose (it runs 40,000 times a simulated second at 10 kHz): a queue
+entry is a short list, a frame that starts and ends before the time asked is started and
+delivered in one step, a sender's transmit queue is counted only when the channel's queue could
+hold :data:`TX_DEPTH` of its frames, and the stuff bits are counted by a compiled kernel where
+numba is installed (:class:`dbc.bitstream.FrameTimer`).
 """
 
 from __future__ import annotations
@@ -43,6 +50,7 @@ from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+import numpy as np
 from can import Message
 
 from dbc.bitstream import TAIL_BITS as FRAME_TAIL_BITS
@@ -52,10 +60,11 @@ from dbc.layouts import CanChannel
 TX_DEPTH = 32
 WINDOW = 0.01           # s, the bus-load window
 HIST_BINS = 20000       # 1 us bins: latencies up to 20 ms
+FOLD = 8192             # frames between two folds of the per-frame buffer into the statistics
 
-# An entry of a channel's queue: [ready, can_id, order, deliver, msg, data, sender, errors], with
-# its end appended once on the wire; errors: bit errors still to come (-1: an error frame itself).
-_READY, _ID, _ORDER, _DELIVER, _MSG, _DATA, _SENDER, _ERRORS = range(8)
+# An entry of a channel's queue: [ready, can_id, deliver, msg, sender, errors], with its end
+# appended once on the wire; errors: bit errors still to come (-1: an error frame itself).
+_READY, _ID, _DELIVER, _MSG, _SENDER, _ERRORS, _END = range(7)
 ERROR_FRAME_BITS = 23       # error flag 6 + echo up to 6 + delimiter 8 + intermission 3, nominal rate
 # the frame's tail after the CRC delimiter (ACK slot, ACK delimiter, EOF 7, intermission 3): not sent
 # before the error frame
@@ -64,12 +73,12 @@ TAIL_BITS = FRAME_TAIL_BITS - 1
 
 def _arbitrate(pending: list[list[Any]], busy_until: float) -> tuple[list[Any], float]:
     """The frame that wins the bus when it next goes idle, and that instant: the lowest ID among
-    the frames queued by then (equal IDs: the first queued)."""
+    the frames queued by then (equal IDs: the first queued, which is the first in the queue)."""
     ready = min([e[_READY] for e in pending])
     s = ready if ready > busy_until else busy_until
     win = None
     for e in pending:
-        if e[_READY] <= s and (win is None or e[_ID] < win[_ID] or (e[_ID] == win[_ID] and e[_ORDER] < win[_ORDER])):
+        if e[_READY] <= s and (win is None or e[_ID] < win[_ID]):
             win = e
     return win, s
 
@@ -77,8 +86,8 @@ def _arbitrate(pending: list[list[Any]], busy_until: float) -> tuple[list[Any], 
 class WireChannel:
     """One physical channel: its queue, its clock and its log."""
 
-    __slots__ = ("busy_cum", "busy_until", "channel", "error_frames", "index", "inflight", "marks", "next_mark",
-                 "now", "pending", "seconds", "stats", "timer", "tx_count")
+    __slots__ = ("_stats", "busy_cum", "busy_until", "channel", "error_frames", "index", "inflight", "log",
+                 "marks", "next_mark", "now", "pending", "seconds", "timer")
 
     def __init__(self, index: int, channel: CanChannel) -> None:
         self.index = index
@@ -88,15 +97,21 @@ class WireChannel:
         self.inflight: list[Any] | None = None     # the entry on the wire, with its end appended
         self.busy_until = -1e300
         self.now = -1e300               # decisions are made up to here
-        self.tx_count: dict[int, int] = {}      # sender id -> frames queued or on the wire
         #: frame ID -> [count, summed latency, largest latency, summed wire time, histogram (1 us bins)]
-        self.stats: dict[int, list[Any]] = {}
+        self._stats: dict[int, list[Any]] = {}
+        self.log = array("d")           # (ID, latency, wire time) per frame since the last fold
         # busy time: the running sum, and its value at each WINDOW boundary crossed (from t = 0)
         self.busy_cum = 0.0
         self.marks = array("d")
         self.next_mark = WINDOW
         self.error_frames = 0
         self.seconds = self.timer.seconds
+
+    @property
+    def stats(self) -> dict[int, list[Any]]:
+        """Per frame ID: [count, summed latency, largest latency, summed wire time, histogram]."""
+        self.fold()
+        return self._stats
 
     @property
     def busy(self) -> array:
@@ -111,66 +126,98 @@ class WireChannel:
         out.append(self.busy_cum - prev)
         return out
 
+    def fold(self) -> None:
+        """Fold the per-frame buffer into the per-ID statistics (and empty it)."""
+        if not self.log:
+            return
+        a = np.frombuffer(self.log, dtype=np.float64).reshape(-1, 3)
+        fids, inv = np.unique(a[:, 0].astype(np.int64), return_inverse=True)
+        lat, dur = a[:, 1], a[:, 2]
+        bins = np.minimum((lat * 1e6).astype(np.int64), HIST_BINS - 1)
+        for j, fid in enumerate(fids.tolist()):
+            sel = inv == j
+            st = self._stats.get(fid)
+            if st is None:
+                st = self._stats[fid] = [0, 0.0, 0.0, 0.0, np.zeros(HIST_BINS, dtype=np.int64)]
+            lj = lat[sel]
+            st[0] += int(lj.size)
+            st[1] += float(lj.sum())
+            st[2] = max(st[2], float(lj.max()))
+            st[3] += float(dur[sel].sum())
+            st[4] += np.bincount(bins[sel], minlength=HIST_BINS)
+        del a
+        self.log = array("d")
+
     def run(self, t: float, stop_id: int = -1) -> bool:
         """Start the frames that start before ``t``, deliver those that end by ``t``. With
         ``stop_id``, return True right after delivering a frame of that ID."""
-        pending, stats = self.pending, self.stats
-        while True:
-            f = self.inflight
-            if f is not None:
-                end = f[-1]
-                if end > t:
-                    return self._ran_to(t)
-                self.inflight = None
-                if f[_ERRORS] >= 0:
-                    self.tx_count[f[_SENDER]] -= 1
-                msg = f[_MSG]
-                msg.timestamp = end
-                f[_DELIVER](msg)
-                if f[_ID] == stop_id and f[_ERRORS] >= 0:
-                    return True
-                continue
-            if not pending:
-                return self._ran_to(t)
+        if self.inflight is not None:
+            done = self._land(t, stop_id)
+            if done is not None:
+                return done
+        pending = self.pending
+        while pending:
             busy_until = self.busy_until
             if len(pending) == 1:
                 win = pending[0]
-                s = win[_READY] if win[_READY] > busy_until else busy_until
+                s = win[_READY]
+                if s < busy_until:
+                    s = busy_until
                 if s >= t:
-                    return self._ran_to(t)
+                    break
             else:
                 win, s = _arbitrate(pending, busy_until)
                 if s >= t:
-                    return self._ran_to(t)
+                    break
             self.now = s
             msg = win[_MSG]
-            fid = win[_ID]
-            dur = self.seconds(fid, win[_DATA], msg.is_fd, msg.bitrate_switch, msg.is_extended_id)
+            dur = self.seconds(win[_ID], msg.data, msg.is_fd, msg.bitrate_switch, msg.is_extended_id)
             if s >= self.next_mark:
                 self._mark(s)
             if win[_ERRORS] > 0:        # a bit error: up to the CRC delimiter, then the error frame
                 win[_ERRORS] -= 1
                 win = self._error_frame(win, s, dur)
-                end = win[-1]
+                end = win[_END]
                 self.busy_cum += end - s
             else:
-                pending.remove(win)
+                if len(pending) == 1:
+                    pending.clear()
+                else:
+                    pending.remove(win)
                 end = s + dur
-                win.append(end)
                 self.busy_cum += dur
-                st = stats.get(fid)
-                if st is None:
-                    st = stats[fid] = [0, 0.0, 0.0, 0.0, [0] * HIST_BINS]
-                lat = end - win[_READY]
-                st[0] += 1
-                st[1] += lat
-                if lat > st[2]:
-                    st[2] = lat
-                st[3] += dur
-                b = int(lat * 1e6)
-                st[4][b if b < HIST_BINS else HIST_BINS - 1] += 1
+                self.log.extend((win[_ID], end - win[_READY], dur))
+                if len(self.log) >= 3 * FOLD:
+                    self.fold()
             self.busy_until = end
-            self.inflight = win
+            if end > t:             # on the wire at t (t > s, finite): decided up to t
+                win.append(end)
+                self.inflight = win
+                self.now = t
+                return False
+            msg = win[_MSG]
+            msg.timestamp = end
+            win[_DELIVER](msg)
+            if win[_ID] == stop_id and win[_ERRORS] >= 0:
+                return True
+        if t > self.now and t != math.inf:  # a frame queued later "in the past" is queued at t
+            self.now = t
+        return False
+
+    def _land(self, t: float, stop_id: int) -> bool | None:
+        """The frame on the wire: delivered if it ends by ``t`` (None: go on; True: it was a
+        ``stop_id`` frame), else the channel is decided up to ``t`` (False)."""
+        f = self.inflight
+        end = f[_END]
+        if end > t:
+            if t > self.now and t != math.inf:
+                self.now = t
+            return False
+        self.inflight = None
+        msg = f[_MSG]
+        msg.timestamp = end
+        f[_DELIVER](msg)
+        return True if f[_ID] == stop_id and f[_ERRORS] >= 0 else None
 
     def _mark(self, s: float) -> None:
         """Windows crossed before a transmission that starts at ``s``: their busy sums so far."""
@@ -187,14 +234,13 @@ class WireChannel:
         err = Message(timestamp=end, is_error_frame=True, arbitration_id=0, dlc=0, check=False)
         err.channel = self.index
         err.is_rx = True
-        return [s, win[_ID], win[_ORDER], win[_DELIVER], err, b"", win[_SENDER], -1, end]
+        return [s, win[_ID], win[_DELIVER], err, win[_SENDER], -1, end]
 
-    def _ran_to(self, t: float) -> bool:
-        """The channel has been run to ``t``: a frame queued later with an earlier time (sent
-        "in the past") is queued at ``t``, never before a decision already taken."""
-        if t != math.inf and t > self.now:
-            self.now = t
-        return False
+    def queued_by(self, key: int) -> int:
+        """Frames of sender ``key`` queued or on the wire (its transmit queue)."""
+        n = sum(1 for e in self.pending if e[_SENDER] == key)
+        f = self.inflight
+        return n + (f is not None and f[_SENDER] == key and f[_ERRORS] >= 0)
 
 
 class Wires:
@@ -205,7 +251,6 @@ class Wires:
         self.channels = [WireChannel(i, c) for i, c in enumerate(channels)]
         self.route = dict(route)
         self._chan = {i: self.channels[c] for i, c in self.route.items()}    # frame ID -> its channel
-        self._order = 0
         self.dropped: Counter = Counter()       # (sender name, frame ID) -> frames dropped on a full TX queue
         self.names: dict[int, str] = {}         # sender id -> a name for reports
         self._hits: Counter = Counter()         # (sender id, frame ID) -> bit errors for its next frame
@@ -219,23 +264,21 @@ class Wires:
         self._hits[(id(sender), can_id)] += 1
 
     def submit(self, sender: Any, deliver: Callable[[Any], None], msg: Any, data: bytes, ready: float) -> bool:
-        """Queue ``msg`` (a copy the receivers will share; ``deliver`` hands it to them; its
-        ``channel`` is set to the channel's number) at ``ready``. False if the sender's transmit
-        queue on that channel is full (dropped, counted)."""
-        ch = self._chan.get(msg.arbitration_id) or self.channels[0]
+        """Queue ``msg`` (a copy the receivers will share, its payload ``data``; ``deliver`` hands
+        it to them; its ``channel`` is set to the channel's number) at ``ready``. False if the
+        sender's transmit queue on that channel is full (dropped, counted)."""
+        can_id = msg.arbitration_id
+        ch = self._chan.get(can_id) or self.channels[0]
         msg.channel = ch.index
+        pending = ch.pending
         key = id(sender)
-        tx = ch.tx_count
-        n = tx.get(key, 0)
-        if n >= TX_DEPTH:
-            self.dropped[(self.names.get(key, "?"), msg.arbitration_id)] += 1
+        if len(pending) >= TX_DEPTH - 1 and ch.queued_by(key) >= TX_DEPTH:
+            self.dropped[(self.names.get(key, "?"), can_id)] += 1
             return False
-        tx[key] = n + 1
         if ready < ch.now:          # sent "in the past" (a frame held back by a fault): queued now
             ready = ch.now
-        self._order += 1
-        errors = self._hits.pop((key, msg.arbitration_id), 0) if self._hits else 0
-        ch.pending.append([ready, msg.arbitration_id, self._order, deliver, msg, data, key, errors])
+        errors = self._hits.pop((key, can_id), 0) if self._hits else 0
+        pending.append([ready, can_id, deliver, msg, key, errors])
         return True
 
     def run_until(self, t: float) -> None:

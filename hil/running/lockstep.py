@@ -114,7 +114,8 @@ class Lockstep:
         man, hook, T_s = self.manager, self.hook, self.bench.T_s
         tick, tpoll, ttick = man.tick, self.target.poll, self.target.tick
         sample, advance, bpoll = self.bench.sample, self.bench.advance, self.bench.poll
-        run_until, run_meas, rpoll = wires.run_until, wires.channels[meas_channel].run, self.recorder_poll
+        mch = wires.channels[meas_channel]
+        run_until, run_meas, rpoll = wires.run_until, mch.run, self.recorder_poll
         s_hil, s_bench, s_tgt = hook.stops(n) if hook is not None else (n, n, n)
         rec_mask = 0 if hook is not None else 31
         every = max(1, n // 200)
@@ -136,10 +137,12 @@ class Lockstep:
                 sample(k)
                 advance(k)
             if k < s_tgt:
-                t1, got = t + T_s, False
+                t1, got = t0 + (k + 1) * T_s, False     # as run_until computes t_k+1
                 while run_meas(t1, meas_id):
                     tpoll()
                     got = True
+                    if not mch.pending and mch.inflight is None:
+                        break       # nothing else on the channel before t1
                 if not got:     # no measurement: the other frames still reach the task (heartbeats)
                     tpoll()
             if progress is not None and k % every == 0:
