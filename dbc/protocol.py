@@ -65,7 +65,7 @@ TABLES: dict[str, tuple[tuple[str, str], ...]] = {
 #: The members the code names (a DBC without one of them is refused).
 USED: dict[str, tuple[str, ...]] = {
     "BenchState": ("INIT", "RUNNING", "SAFE", "FAULT", "DONE"),
-    "BenchFault": ("NONE", "PWM_TIMEOUT", "STOPPED", "TARGET_LOST"),
+    "BenchFault": ("NONE", "PWM_TIMEOUT", "STOPPED", "TARGET_LOST", "MANAGER_LOST"),
     "TargetState": ("OFF", "FLUXING", "RUN", "SAFE", "FAULT"),
     "TargetFault": ("NONE", "OVERCURRENT", "OVERSPEED", "DC_UNDERVOLTAGE", "DC_OVERVOLTAGE",
                     "ESTIMATOR_DIVERGED", "ENCODER", "BENCH_LOST", "MEAS_TIMEOUT", "MANAGER_LOST",

@@ -5,6 +5,7 @@ Run here with ``../shared/vcanvm/run-in-vcan-vm.sh 'python -m pytest -q -m vcan'
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -148,6 +149,8 @@ def test_rig_on_vcan0_matches_one_process_and_candump_sees_it(tmp_path):
         dump.wait(5)
     assert multi.metrics["ended"] == "completed"
     assert same_signals(multi.signals, one.signals) == []
+    loss = multi.metrics["frame_loss"]          # every frame the nodes sent, in the trace
+    assert multi.metrics["trace_complete"] is True and loss["lost_total"] == 0 and loss["kernel_drops"] == 0
     def frames(path):   # ID and payload of each line (candump writes FD flags ##5, python-can ##1)
         out = []
         for ln in path.read_text().splitlines():
@@ -168,3 +171,25 @@ def test_rig_on_vcan0_matches_one_process_and_candump_sees_it(tmp_path):
 def test_killed_target_on_vcan0(tmp_path):
     from test_multiproc import check_killed_target
     check_killed_target(tmp_path, "socketcan:vcan0")
+
+
+def test_a_tiny_logger_buffer_gives_a_loud_exact_loss_report(tmp_path):
+    """The logger's socket with a 2 KiB receive buffer (a couple of frames): the kernel drops
+    frames, the run says how many per ID (what the nodes sent against the trace), the kernel's
+    own counter (SO_RXQ_OVFL) agrees, and hil rig exits 1 with a warning, no traceback."""
+    from hil.traces.readers import read_frames
+    out = tmp_path / "tiny"
+    r = subprocess.run([sys.executable, "-m", "hil", "rig", "hgo_sensored_step", "--bus", "socketcan:vcan0",
+                        "--duration", "0.2", "--out", str(out), "--no-figures", "--no-report",
+                        "--rx-buffer", "2048"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 1 and "Traceback" not in r.stdout + r.stderr, (r.stdout, r.stderr)
+    assert "warning: the trace lost" in r.stderr and "trace_complete: false" in r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    loss = m["frame_loss"]
+    assert m["trace_complete"] is False and loss["lost_total"] > 0
+    in_trace = sum(1 for _ in read_frames(out / "trace.blf"))
+    assert in_trace == loss["frames_in_trace"] == loss["frames_sent"] - loss["lost_total"]
+    assert sum(loss["lost"].values()) == loss["lost_total"]
+    # the kernel's counter is read from the frames that arrive after a drop: all but the last
+    assert 0 < loss["kernel_drops"] <= loss["lost_total"]
+    assert m["nodes"]["recorder"]["logger_socket"]["rcvbuf"] <= 4096

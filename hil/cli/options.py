@@ -20,6 +20,13 @@ def _nonneg_int(s: str) -> int:
     return v
 
 
+def _positive_int(s: str) -> int:
+    v = _nonneg_int(s)
+    if v == 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {s!r}")
+    return v
+
+
 def _seed(s: str) -> int:
     v = _nonneg_int(s)
     if v > 2**63 - 1:

@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any
 
-from hil.cli.options import _nonneg_int, add_run_options, check_run_args, write_report_unless
+from hil.cli.options import _nonneg_int, _positive_int, add_run_options, check_run_args, write_report_unless
 from hil.errors import HilError
 
 
@@ -22,6 +22,11 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
                    help="wall clock: late samples run back to back (queue), realign and count (count), "
                         "or stop after --max-overruns (stop)")
     g.add_argument("--max-overruns", type=_nonneg_int, default=100)
+    g.add_argument("--rx-buffer", type=_positive_int, default=None, metavar="BYTES",
+                   help="the logger's socket receive buffer on SocketCAN (default 4 MiB; the kernel may cap "
+                        "it, and the run says so)")
+    g.add_argument("--allow-loss", action="store_true",
+                   help="exit 0 even if the trace lost frames (the loss is still counted and reported)")
     add_run_options(g, "--trace-format", "--signals-format", "--seed", "--duration", "--no-figures",
                     "--no-report")
     g.set_defaults(func=cmd_rig)
@@ -29,8 +34,10 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
 
 def cmd_rig(a: argparse.Namespace) -> int:
-    """Run the rig, write the report, print a summary; 1 if the run did not complete."""
+    """Run the rig, write the report, print a summary; 1 if the run did not complete or its trace
+    lost frames (unless ``--allow-loss``)."""
     from hil import load_experiment
+    from hil.running.loss import loss_line
     from hil.running.multiproc import parse_bus, run_rig
     parse_bus(a.bus)
     exp = load_experiment(a.experiment)
@@ -43,7 +50,8 @@ def cmd_rig(a: argparse.Namespace) -> int:
     out = check_run_args(a, exp)       # run_rig checks that the bus opens before it writes anything
     res = run_rig(exp, out, a.bus, clock=a.clock, trace_format=a.trace_format,
                   signals_format=a.signals_format, figures=not a.no_figures, overrun=a.overrun,
-                  max_overruns=a.max_overruns, log=lambda s: print(s, file=sys.stderr))
+                  max_overruns=a.max_overruns, log=lambda s: print(s, file=sys.stderr),
+                  **({"rx_buffer": a.rx_buffer} if a.rx_buffer else {}))
     write_report_unless(a, out)
     m = res.metrics
     print(f"{exp.name} on {a.bus} ({a.clock}): {m['samples']} samples, {m['sim_time_s']:.3f} s simulated in "
@@ -56,4 +64,10 @@ def cmd_rig(a: argparse.Namespace) -> int:
     sys.stdout.flush()
     for w in m.get("bus", {}).get("warnings", []):
         print(f"  warning: {w}", file=sys.stderr)
-    return 0 if m["ended"] == "completed" else 1
+    lost = loss_line(m.get("frame_loss", {}))
+    if lost:
+        print(f"  warning: {lost}; trace_complete: {str(m.get('trace_complete')).lower()} in metrics.json"
+              + (" (allowed by --allow-loss)" if a.allow_loss else ""), file=sys.stderr)
+    if m["ended"] != "completed":
+        return 1
+    return 0 if m.get("trace_complete") is not False or a.allow_loss else 1

@@ -34,7 +34,10 @@ def stats_path(run_dir: Path, role: str) -> Path:
 
 def write_stats(run_dir: Path, role: str, stats: dict[str, Any]) -> None:
     """A node's statistics (written last, after its arrays: its presence means the node finished)."""
-    stats_path(run_dir, role).write_text(json.dumps(stats, indent=2, default=float) + "\n")
+    path = stats_path(run_dir, role)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(stats, indent=2, default=float) + "\n")
+    tmp.replace(path)           # whole or absent: a reader never sees half a file
 
 
 def write_target_arrays(run_dir: Path, turnarounds: np.ndarray, estimator_ns: dict[str, np.ndarray]) -> None:

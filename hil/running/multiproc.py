@@ -25,7 +25,8 @@ from hil.errors import HilError
 from hil.experiment import Experiment
 from hil.results.rundir import RunRecord, RunResult, write_results
 from hil.running.handoff import ROLES, read_results
-from hil.running.node import HEARTBEAT_TIMEOUT, START_TIMEOUT
+from hil.running.loss import frame_accounting
+from hil.running.node import HEARTBEAT_TIMEOUT, RX_BUFFER, START_TIMEOUT
 from hil.running.plan import RunPlan
 from hil.traces.recorder import TRACE_FORMATS
 
@@ -74,7 +75,8 @@ def _pdeathsig() -> None:   # pragma: no cover - runs in the child
 
 def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "lockstep",
             trace_format: str = "blf", signals_format: str = "npz", figures: bool = False,
-            overrun: str = "queue", max_overruns: int = 100, log=print) -> RunResult:
+            overrun: str = "queue", max_overruns: int = 100, rx_buffer: int = RX_BUFFER,
+            log=print) -> RunResult:
     interface, channel = parse_bus(bus)
     if clock not in ("lockstep", "wall"):
         raise HilError(f"--clock {clock!r}: expected lockstep or wall")
@@ -90,7 +92,8 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
         old.unlink()
     (out / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
     args = ["--dir", str(out), "--interface", interface, "--channel", channel, "--clock", clock,
-            "--trace-format", trace_format, "--overrun", overrun, "--max-overruns", str(max_overruns)]
+            "--trace-format", trace_format, "--overrun", overrun, "--max-overruns", str(max_overruns),
+            "--rx-buffer", str(rx_buffer), "--wait-logger"]
     procs: dict[str, subprocess.Popen] = {}
     started, wall0 = time.time(), time.perf_counter()
     ended = "completed"
@@ -174,5 +177,11 @@ def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: s
         nodes={"bench": bench, "target": target, "recorder": manager, "exit_codes": codes},
         bus={"interface": interface, "channel": channel, "process": "separate", "clock": clock},
         extra={"wall_clock": bench["wall_clock"]} if "wall_clock" in bench else {}, error=error)
+    names = {c.frame_id: c.name for c in codec.by_name.values()}
+    acc = frame_accounting({r: d.get("frames_sent") if d else None for r, d in
+                            (("bench", bench), ("target", target), ("manager", manager))},
+                           rec.frame_ids, names, manager.get("kernel_drops"))
+    rec.extra["trace_complete"] = acc["complete"]
+    rec.extra["frame_loss"] = acc
     trace = out / f"trace{TRACE_FORMATS[trace_format]}"
     return write_results(out, plan, rec, codec, trace, trace_format, signals_format, figures)

@@ -17,11 +17,17 @@ The experiment is ``RUN_DIR/experiment.json``; each node builds its part from th
 - wall clock: the bench paces the samples on the real clock (absolute deadlines, sleep then
   spin) and does not wait: duties that miss their period count as missing;
 - end: the bench sends ``BENCH_Status`` DONE; the others finish and exit;
-- faults: no duties for ``PWM_WAIT`` s (lockstep) or ``pwm_timeout`` samples (wall clock: at
-  least ``WALL_PWM_TIMEOUT`` s) send the
-  bench to SAFE (gates off) with a fault code; no frame for ``HEARTBEAT_TIMEOUT`` s makes the
-  target go to SAFE (PWM off) and the manager close the trace; SIGTERM/SIGINT make a node go
-  to its safe state, say so on the bus, and exit. Exit codes: 0 done, 3 peer lost, 4 stopped.
+- faults, wall clock: no duties for ``pwm_timeout`` samples (at least ``WALL_PWM_TIMEOUT`` s) send
+  the bench to SAFE (gates off) with a fault code; no frame for ``HEARTBEAT_TIMEOUT`` s makes the
+  target go to SAFE (PWM off) and the manager close the trace;
+- faults, lockstep: a lockstep run lives in virtual time, and a peer that a busy machine starves
+  makes it slower, never makes it fault. A node that waits (for duties, for the schedule's
+  horizon, for measurements, for any frame) looks every ``PWM_WAIT`` s at the peer's process
+  (:meth:`NodeProcess.peer_gone`: its PID from ``node-pids.json``, which ``hil rig`` writes): a
+  process that has exited is lost at once; a live one is waited for, up to ``LOCKSTEP_SILENCE``
+  s of silence (a process stopped or hung that long is gone for any purpose);
+- SIGTERM/SIGINT make a node go to its safe state, say so on the bus, and exit. Exit codes:
+  0 done, 3 peer lost, 4 stopped.
 """
 
 from __future__ import annotations
@@ -31,6 +37,8 @@ import json
 import os
 import signal
 import sys
+import time
+from collections import Counter
 from pathlib import Path
 
 import can
@@ -43,8 +51,10 @@ from hil.running.plan import RunPlan
 LOOKAHEAD = 200            # samples of schedule the manager sends ahead
 PWM_WAIT = 2.0             # s, lockstep: how long the bench waits for the duties of a sample
 WALL_PWM_TIMEOUT = 0.05    # s, wall clock: consecutive missing duties before the bench goes safe
-HEARTBEAT_TIMEOUT = 2.0    # s, no frame at all from the bench -> target safe, manager closes
+HEARTBEAT_TIMEOUT = 2.0    # s, wall clock: no frame at all from the bench -> target safe, manager closes
+LOCKSTEP_SILENCE = 120.0   # s, lockstep: how long a live peer may be silent before it counts as gone
 START_TIMEOUT = 20.0       # s, peers must appear within this
+RX_BUFFER = 4 << 20        # bytes: the logger's socket receive buffer asked for (SocketCAN)
 MANAGER_BATCH = 256        # frames the manager's recorder writes at once (see node_manager)
 EXIT_DONE, EXIT_PEER_LOST, EXIT_STOPPED = 0, 3, 4
 
@@ -57,6 +67,32 @@ class _Stop:
     @classmethod
     def on_signal(cls, signum: int, frame: object) -> None:
         cls.flag = True
+
+
+def process_state(pid: int) -> str | None:
+    """The state letter of process ``pid`` (``R``, ``S``, ``T``, ``Z`` for a zombie, ...), or None
+    if there is no such process; ``?`` where only its existence can be told (no /proc)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return stat[stat.rindex(")") + 2:].split(" ", 1)[0]
+    except FileNotFoundError:
+        if Path("/proc/self/stat").exists():
+            return None         # Linux: no such process
+    except (OSError, ValueError):
+        pass
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return None
+    except PermissionError:
+        pass
+    return "?"
+
+
+def process_alive(pid: int) -> bool:
+    """Whether ``pid`` is a process that has not exited (a zombie has)."""
+    state = process_state(pid)
+    return state is not None and state not in ("Z", "X")
 
 
 class NodeProcess:
@@ -74,7 +110,59 @@ class NodeProcess:
         self.plan = RunPlan.of(self.exp, self.codec, emulated=False)
 
     def open_bus(self, own: bool = False) -> can.BusABC:
-        return can.Bus(interface=self.a.interface, channel=self.a.channel, fd=True, receive_own_messages=own)
+        """The node's bus; every frame it sends is counted per ID (:attr:`sent`), which the run's
+        loss accounting compares with the trace."""
+        bus = can.Bus(interface=self.a.interface, channel=self.a.channel, fd=True, receive_own_messages=own)
+        self.sent: Counter = Counter()
+        send, sent = bus.send, self.sent
+
+        def counted(msg: can.Message, timeout: float | None = None) -> None:
+            send(msg, timeout)
+            sent[msg.arbitration_id] += 1       # on the bus: the send did not raise
+
+        bus.send = counted      # type: ignore[method-assign]
+        return bus
+
+    def wait_logger(self) -> bool:
+        """With ``--wait-logger`` (``hil rig``): wait until the manager's socket is open
+        (``node-manager.listening``) before the first frame, so that every frame this node sends
+        can be in the trace and the loss accounting is exact. False if it does not come within
+        START_TIMEOUT or the node is stopped."""
+        if not getattr(self.a, "wait_logger", False):
+            return True
+        flag = self.dir / "node-manager.listening"
+        end = time.monotonic() + START_TIMEOUT
+        while not flag.exists():
+            if self.stopped or time.monotonic() > end:
+                return False
+            time.sleep(0.01)
+        return True
+
+    @property
+    def lockstep(self) -> bool:
+        return getattr(self.a, "clock", "lockstep") == "lockstep"
+
+    def peer_pid(self, role: str) -> int | None:
+        """The PID of a peer node, from the ``node-pids.json`` that ``hil rig`` writes (None: a
+        node started by hand, or not written yet)."""
+        pids = getattr(self, "_pids", None)
+        if pids is None:
+            try:
+                pids = json.loads((self.dir / "node-pids.json").read_text())
+            except (OSError, ValueError):
+                return None
+            self._pids = pids
+        pid = pids.get(role)
+        return int(pid) if pid is not None else None
+
+    def peer_gone(self, role: str, silent_for: float) -> bool:
+        """Lockstep: whether the peer ``role``, silent for ``silent_for`` s, is gone: its process
+        has exited, or it has been silent for ``LOCKSTEP_SILENCE`` s. A live but starved peer is
+        waited for (a slow machine makes a lockstep run slower, never makes it fault)."""
+        if silent_for >= LOCKSTEP_SILENCE:
+            return True
+        pid = self.peer_pid(role)
+        return pid is not None and not process_alive(pid)
 
     @property
     def stopped(self) -> bool:
@@ -82,6 +170,8 @@ class NodeProcess:
         return _Stop.flag
 
     def write_stats(self, stats: dict) -> None:
+        if hasattr(self, "sent"):
+            stats["frames_sent"] = {str(k): v for k, v in sorted(self.sent.items())}
         handoff.write_stats(self.dir, self.role, stats)
 
     def run(self) -> int:
@@ -105,6 +195,10 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--trace-format", choices=["blf", "asc", "log"], default="blf")
     ap.add_argument("--overrun", choices=["count", "queue", "stop"], default="queue")
     ap.add_argument("--max-overruns", type=int, default=100)
+    ap.add_argument("--rx-buffer", type=int, default=RX_BUFFER,
+                    help="manager: the receive buffer of its socket, bytes (SocketCAN)")
+    ap.add_argument("--wait-logger", action="store_true",
+                    help="send nothing before the manager's socket is open (hil rig: exact loss accounting)")
     return ap.parse_args(argv)
 
 

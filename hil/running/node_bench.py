@@ -76,6 +76,9 @@ class BenchProcess(NodeProcess):
 
     def _start(self) -> int:
         """Announce, wait for the manager's RUNNING and the target's heartbeat (0: go)."""
+        if not self.wait_logger():
+            self.bus.shutdown()
+            return EXIT_STOPPED if self.stopped else EXIT_PEER_LOST
         end = time.monotonic() + START_TIMEOUT
         last = 0.0
         while not (self.seen_target and self.seen_manager):
@@ -115,7 +118,9 @@ class BenchProcess(NodeProcess):
                 node.go_safe(BenchFault.STOPPED)
                 return k, EXIT_STOPPED
             if not self.wall:
-                self._wait_horizon(min(k, n - 1))     # never outrun the manager's schedule
+                if not self._wait_horizon(min(k, n - 1)):     # never outrun the manager's schedule
+                    node.go_safe(BenchFault.MANAGER_LOST)
+                    return k, EXIT_PEER_LOST
             elif self._pace():
                 node.go_safe(BenchFault.STOPPED)
                 return k, EXIT_STOPPED
@@ -130,20 +135,33 @@ class BenchProcess(NodeProcess):
                 return k, EXIT_PEER_LOST
         return n, EXIT_DONE
 
-    def _wait_horizon(self, k: int) -> None:
+    def _wait_horizon(self, k: int) -> bool:
+        """Lockstep: wait until the manager has scheduled sample k (False: the manager is gone,
+        :meth:`NodeProcess.peer_gone`)."""
+        quiet = time.monotonic()
         while self.horizon < k:
             msg = self.bus.recv(PWM_WAIT)
             if msg is None:
-                return
+                if self.stopped or self.peer_gone("manager", time.monotonic() - quiet):
+                    return False
+                continue
+            quiet = time.monotonic()
             self.handle(msg)
+        return True
 
     def _wait_duties(self, k: int) -> bool:
-        """Lockstep: wait for the duties of sample k (False: none within PWM_WAIT)."""
-        t_end = time.monotonic() + PWM_WAIT
+        """Lockstep: wait for the duties of sample k (False: the target is gone,
+        :meth:`NodeProcess.peer_gone`, or this node is stopped). A live target that a busy
+        machine starves is waited for: that makes the run slower, not a fault."""
+        quiet = time.monotonic()
         while not self.node.has_duties_for(k):
-            msg = self.bus.recv(max(0.0, t_end - time.monotonic()))
+            msg = self.bus.recv(PWM_WAIT)
             if msg is None:
-                return False
+                if self.stopped or self.peer_gone("target", time.monotonic() - quiet):
+                    return False
+                continue
+            if msg.arbitration_id != self._hil_sts.frame_id:    # the target's frames say it lives
+                quiet = time.monotonic()
             self.handle(msg)
         return True
 

@@ -4,14 +4,18 @@ It waits for the target and the bench to announce themselves (a datagram or a CA
 before a node listens is lost for it), sends the first ``LOOKAHEAD`` samples of the schedule,
 then ``HIL_Status`` RUNNING; it keeps ``LOOKAHEAD`` samples ahead of the bench's measurements
 (its heartbeats carry the horizon) and records every frame. It ends when the bench reports
-DONE or its safe state, or when no frame has come for ``HEARTBEAT_TIMEOUT`` s.
+DONE or its safe state, or when the bench is gone (no frame for ``HEARTBEAT_TIMEOUT`` s on the
+wall clock; in lockstep its process exited, or silent for ``LOCKSTEP_SILENCE`` s).
 """
 
 from __future__ import annotations
 
+import json
+import sys
 import time
 
 from dbc.protocol import BenchState, ManagerState
+from hil.interfaces.rxqovfl import DropWatch, watch_drops
 from hil.running import handoff, nodes
 from hil.running.node import (
     EXIT_DONE,
@@ -20,12 +24,27 @@ from hil.running.node import (
     HEARTBEAT_TIMEOUT,
     LOOKAHEAD,
     MANAGER_BATCH,
+    PWM_WAIT,
     START_TIMEOUT,
     NodeProcess,
+    process_alive,
 )
 from hil.traces.recorder import TRACE_FORMATS, TraceRecorder
 
 _BENCH_ENDED = (BenchState.SAFE, BenchState.FAULT, BenchState.DONE)
+FRAME_BYTES = 1024          # receive-buffer bytes a CAN FD frame takes in the kernel (skb truesize, measured)
+FRAMES_PER_SAMPLE = 6       # at most, every node's frames of one sample together
+MIN_LOOKAHEAD = 20          # samples: the references go ahead of their sample by at least this
+
+
+def _lookahead(sock: DropWatch | None) -> int:
+    """Samples the manager schedules ahead of the last measurement it has logged: LOOKAHEAD, or
+    less where the logger's socket holds fewer frames than the bench could send in that time
+    (half its capacity), so that the bench cannot outrun the logger."""
+    if sock is None:
+        return LOOKAHEAD
+    fits = sock.rcvbuf // FRAME_BYTES // (2 * FRAMES_PER_SAMPLE)
+    return max(MIN_LOOKAHEAD, min(LOOKAHEAD, fits))
 
 
 class ManagerProcess(NodeProcess):
@@ -35,13 +54,18 @@ class ManagerProcess(NodeProcess):
         super().__init__(a)
         self.n = self.plan.n
         self.bus = self.open_bus(own=True)
+        self.socket = watch_drops(self.bus, a.rx_buffer)
+        self.lookahead = _lookahead(self.socket)
+        self._drops_said = 0
         trace = self.dir / f"trace{TRACE_FORMATS[a.trace_format]}"
         # Small batches: while a batch is written nothing reads the socket, and a real bus's
         # socket queue holds a few hundred frames; the default 4096-frame batch overflowed it
         # (SocketCAN dropped ~100 frames at once in the vcan guest).
         self.rec = TraceRecorder(self.bus, self.codec, trace, a.trace_format, a.channel, batch=MANAGER_BATCH)
         self.man = nodes.manager(self.plan, self.bus, self.codec, auto_start=False)
+        (self.dir / "node-manager.listening").touch()     # the others may send (--wait-logger)
         self.ticked = -1
+        self.announced = -1         # the horizon last said in a HIL_Status
         self.k_seen = -1
 
     def tick_to(self, k_max: int) -> None:
@@ -52,6 +76,13 @@ class ManagerProcess(NodeProcess):
             self.man.tick(self.ticked)
         if self.ticked == self.n - 1 and before < self.n - 1 and self.man.state == ManagerState.RUNNING:
             self.man.send_status(self.ticked)
+            self.announced = self.ticked
+        elif (self.lookahead < 2 * self.man.status_every and self.man.state == ManagerState.RUNNING
+              and self.ticked - self.announced >= max(1, self.lookahead // 2)):
+            # a short look-ahead (a small socket buffer): the schedule's own heartbeats (every
+            # status_every samples) come too seldom to carry the horizon; say it as it moves
+            self.man.send_status(self.ticked)
+            self.announced = self.ticked
 
     def _wait_peers(self) -> int:
         """0 once the target and the bench have announced themselves, else the exit code."""
@@ -76,12 +107,12 @@ class ManagerProcess(NodeProcess):
         code = self._wait_peers()
         if code:
             return code
-        self.tick_to(LOOKAHEAD)             # prefill the schedule, then say RUNNING
+        self.tick_to(self.lookahead)        # prefill the schedule, then say RUNNING
         self.man.start(self.ticked)
         t0 = time.perf_counter()
         try:
             code = self._loop()
-            self._drain(0.3)                # what is still in flight (the last duties, telemetry, statuses)
+            self._drain_final()             # what is still in flight (the last duties, telemetry, statuses)
         finally:
             self._finish(code, time.perf_counter() - t0)
         return code
@@ -99,8 +130,8 @@ class ManagerProcess(NodeProcess):
                 self.man.send_status(self.ticked)
                 last_hb = now
             if msg is None:
-                if now - last_frame > (HEARTBEAT_TIMEOUT if self.k_seen >= 0 else START_TIMEOUT):
-                    return EXIT_PEER_LOST
+                if self._bench_lost(now - last_frame):
+                    return self._bench_exit()
                 continue
             last_frame = now
             self.rec.record(msg)
@@ -108,19 +139,63 @@ class ManagerProcess(NodeProcess):
             if aid == meas.frame_id:
                 seq = msg.data[0] if mask == 0xFF else msg.data[0] | (msg.data[1] << 8)
                 self.k_seen = seq if self.k_seen < 0 else self.k_seen + ((seq - self.k_seen) & mask)
-                if self.k_seen + LOOKAHEAD > self.ticked:
-                    self.tick_to(self.k_seen + LOOKAHEAD)   # its heartbeats carry the horizon
+                if self.k_seen + self.lookahead > self.ticked:
+                    self.tick_to(self.k_seen + self.lookahead)   # its heartbeats carry the horizon
+                if self.socket is not None and self.socket.drops != self._drops_said:
+                    self._say_drops()
             elif aid == bsts.frame_id:
                 state = bsts.decode(msg.data).BenchSts_State
                 if state in _BENCH_ENDED:
                     return EXIT_DONE if state == BenchState.DONE else EXIT_PEER_LOST
 
-    def _drain(self, t: float) -> None:
-        end = time.monotonic() + t
-        while time.monotonic() < end:
-            msg = self.bus.recv(0.05)
+    def _say_drops(self) -> None:
+        """The kernel dropped frames on the logger's socket: say so now (once per second at most)."""
+        now = time.monotonic()
+        if now - getattr(self, "_said_at", -10.0) >= 1.0:
+            print(f"hil rig: the logger's socket has dropped {self.socket.drops} frames so far "
+                  f"(receive buffer {self.socket.rcvbuf} bytes)", file=sys.stderr, flush=True)
+            self._said_at = now
+            self._drops_said = self.socket.drops
+
+    def _bench_lost(self, silent: float) -> bool:
+        """No frame for ``silent`` s: the bench is gone? Before it starts, after START_TIMEOUT; on
+        the wall clock after HEARTBEAT_TIMEOUT; in lockstep when its process has exited or after
+        LOCKSTEP_SILENCE (:meth:`NodeProcess.peer_gone`)."""
+        if self.k_seen < 0:
+            return silent > START_TIMEOUT
+        if not self.lockstep:
+            return silent > HEARTBEAT_TIMEOUT
+        return silent > PWM_WAIT and self.peer_gone("bench", silent)
+
+    def _bench_exit(self) -> int:
+        """The bench is silent and its process gone: DONE if it finished the run (its results say
+        exit 0: its DONE heartbeat was lost on the way, and the loss accounting says so), else lost."""
+        try:
+            done = json.loads(handoff.stats_path(self.dir, "bench").read_text()).get("exit") == EXIT_DONE
+        except (OSError, ValueError):
+            done = False
+        return EXIT_DONE if done else EXIT_PEER_LOST
+
+    def _drain_final(self) -> None:
+        """Record until the bench and the target have said their last frame, then until the bus
+        has been quiet for 0.2 s. A peer has said its last when its results file is written (after
+        its last send), when its process has exited, or (a node started by hand) 1 s after the
+        end; at most 30 s in all."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 30.0:
+            if all(self._peer_done(r, time.monotonic() - t0) for r in ("bench", "target")):
+                break
+            msg = self.bus.recv(0.02)
             if msg is not None:
                 self.rec.record(msg)
+        while (msg := self.bus.recv(0.2)) is not None:
+            self.rec.record(msg)
+
+    def _peer_done(self, role: str, waited: float) -> bool:
+        if handoff.stats_path(self.dir, role).exists():
+            return True
+        pid = self.peer_pid(role)
+        return waited > 1.0 if pid is None else not process_alive(pid)
 
     def _finish(self, code: int, wall_s: float) -> None:
         self.man.finish(max(self.k_seen, 0), aborted=code != EXIT_DONE)
@@ -128,6 +203,9 @@ class ManagerProcess(NodeProcess):
         handoff.write_manager_tables(self.dir, {name: t.array() for name, (_, t) in self.rec.tables().items()})
         stats = self.rec.stats()
         stats.update({"exit": code, "frame_ids": {str(k): v for k, v in self.rec.frame_ids.items()},
-                      "wall_s": wall_s, "samples_seen": self.k_seen + 1})
+                      "wall_s": wall_s, "samples_seen": self.k_seen + 1, "lookahead": self.lookahead})
+        if self.socket is not None:
+            stats["logger_socket"] = self.socket.as_dict()
+            stats["kernel_drops"] = self.socket.drops
         self.write_stats(stats)
         self.bus.shutdown()

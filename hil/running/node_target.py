@@ -1,8 +1,10 @@
 """The target as a process of ``hil rig``: the board's task runs on each ``BENCH_Meas`` frame.
 
 It announces itself with its heartbeat until the bench starts; then every frame is handled as
-it comes. No frame for ``HEARTBEAT_TIMEOUT`` s (the bench is gone) makes it go to SAFE (PWM off,
-fault BENCH_LOST); SIGTERM / SIGINT to SAFE with fault STOPPED. It ends when the bench reports
+it comes. The bench gone makes it go to SAFE (PWM off, fault BENCH_LOST): on the wall clock no
+frame for ``HEARTBEAT_TIMEOUT`` s; in lockstep the bench's process exited, or silent for
+``LOCKSTEP_SILENCE`` s (:meth:`NodeProcess.peer_gone`). SIGTERM / SIGINT to SAFE with fault
+STOPPED. It ends when the bench reports
 DONE (or its own safe state).
 """
 
@@ -14,7 +16,15 @@ import numpy as np
 
 from dbc.protocol import BenchState, TargetFault
 from hil.running import handoff, nodes
-from hil.running.node import EXIT_DONE, EXIT_PEER_LOST, EXIT_STOPPED, HEARTBEAT_TIMEOUT, START_TIMEOUT, NodeProcess
+from hil.running.node import (
+    EXIT_DONE,
+    EXIT_PEER_LOST,
+    EXIT_STOPPED,
+    HEARTBEAT_TIMEOUT,
+    PWM_WAIT,
+    START_TIMEOUT,
+    NodeProcess,
+)
 
 
 class TargetProcess(NodeProcess):
@@ -24,13 +34,18 @@ class TargetProcess(NodeProcess):
         super().__init__(a)
         self.bus = self.open_bus()
         self.node = nodes.target_node(self.plan, self.bus, self.codec)
+        #: how long a silence is before a look at the bench: lockstep, PWM_WAIT then its process
+        self.wait = PWM_WAIT if self.lockstep else HEARTBEAT_TIMEOUT
 
     def run(self) -> int:
         node, app = self.node, self.node.app
         code = EXIT_DONE
         started = False
         last = 0.0
-        end = time.monotonic() + START_TIMEOUT
+        if not self.wait_logger():
+            self.bus.shutdown()
+            return EXIT_STOPPED if self.stopped else EXIT_PEER_LOST
+        end = quiet = time.monotonic() + START_TIMEOUT
         try:
             while True:
                 if self.stopped:
@@ -40,13 +55,17 @@ class TargetProcess(NodeProcess):
                 if not started and time.monotonic() - last > 0.05:
                     node.send_status(0)
                     last = time.monotonic()
-                msg = self.bus.recv(0.01 if not started else HEARTBEAT_TIMEOUT)
+                msg = self.bus.recv(0.01 if not started else self.wait)
                 if msg is None:
+                    if started and self.lockstep and not self.stopped \
+                            and not self.peer_gone("bench", time.monotonic() - quiet):
+                        continue        # a starved bench makes a lockstep run slower, not a fault
                     if started or time.monotonic() > end:
                         app.safe_state(TargetFault.BENCH_LOST)      # no measurements: PWM off
                         code = EXIT_PEER_LOST
                         break
                     continue
+                quiet = time.monotonic()
                 node.handle(msg)
                 started = started or node.k >= 0
                 if node.done:
