@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import platform
+import re
+import shutil
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -156,3 +158,34 @@ def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tra
     (out / "run.json").write_text(json.dumps(run, indent=2, default=str) + "\n")
     return RunResult(out, trace, sig_path, m, run, sig)
 
+
+#: What a run (single or sweep) writes at the top of its directory, besides trace.* and signals.*.
+RUN_FILES = ("metrics.json", "run.json", "report.html", "experiment.json", "speed.png", "flux.png",
+             "currents.png", "torque.png", "duties.png", "sweep.png")
+_VARIANT_DIR = re.compile(r"^\d{2,}_")
+
+
+def clear_outputs(out: Path) -> list[str]:
+    """Remove what an earlier run left in ``out`` that this run might not overwrite (a trace or
+    signals file of another format, a sweep's variant directories under a single run, figures
+    a run without figures would not redraw, the node processes' files). Only the rig's own
+    outputs go: a file of another name, or a directory that is not a run's, stays. Returns the
+    names removed."""
+    from hil.results.formats import FORMATS
+    from hil.traces.recorder import TRACE_FORMATS
+    if not out.is_dir():
+        return []
+    traces = {f"trace{x}" for x in TRACE_FORMATS.values()}
+    signals = {f"signals{f.SUFFIX}" for f in FORMATS.values()}
+    signals |= {f"signals{x}" for f in FORMATS.values() for x in f.SIDECARS}
+    gone = []
+    for p in sorted(out.iterdir()):
+        name = p.name
+        if p.is_dir() and not p.is_symlink():
+            if _VARIANT_DIR.match(name) and (p / "run.json").is_file():
+                shutil.rmtree(p)
+                gone.append(name + "/")
+        elif name in RUN_FILES or name in traces or name in signals or name.startswith("node-"):
+            p.unlink()
+            gone.append(name)
+    return gone

@@ -37,7 +37,7 @@ from hil.experiment import Experiment
 from hil.interfaces.virtual import WIRES
 from hil.interfaces.wire import Wires
 from hil.results.bustiming import bus_timing
-from hil.results.rundir import RunRecord, RunResult, write_results
+from hil.results.rundir import RunRecord, RunResult, clear_outputs, write_results
 from hil.results.signals import check_format
 from hil.running import nodes
 from hil.running.fault_report import fault_report
@@ -107,6 +107,7 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
+        clear_outputs(out)          # an earlier run's files this one might not overwrite
     except OSError as exc:
         raise HilError(f"cannot create the output directory {out}: {exc}") from None
     return _InProcessRun(plan, codec, out, interface, trace_format).run(

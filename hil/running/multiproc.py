@@ -23,7 +23,7 @@ import can
 from dbc.codec import RigCodec
 from hil.errors import HilError
 from hil.experiment import Experiment
-from hil.results.rundir import RunRecord, RunResult, write_results
+from hil.results.rundir import RunRecord, RunResult, clear_outputs, write_results
 from hil.running.handoff import ROLES, read_results
 from hil.running.loss import frame_accounting
 from hil.running.node import HEARTBEAT_TIMEOUT, RX_BUFFER, START_TIMEOUT
@@ -87,9 +87,11 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
     check_bus_opens(bus, interface, channel)
     RunPlan.of(exp, emulated=False)   # a configuration the nodes would refuse: an error before any process starts
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    for old in out.glob("node-*"):
-        old.unlink()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        clear_outputs(out)          # an earlier run's files (node-*, another trace format, ...)
+    except OSError as exc:
+        raise HilError(f"cannot create the output directory {out}: {exc}") from None
     (out / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
     args = ["--dir", str(out), "--interface", interface, "--channel", channel, "--clock", clock,
             "--trace-format", trace_format, "--overrun", overrun, "--max-overruns", str(max_overruns),

@@ -18,7 +18,7 @@ from typing import Any
 
 from hil.errors import HilError
 from hil.experiment import Experiment
-from hil.results.rundir import versions
+from hil.results.rundir import clear_outputs, versions
 from hil.running.inprocess import run_experiment
 
 
@@ -62,7 +62,11 @@ def run_sweep(exp: Experiment, out_dir: str | Path, *, figures: bool = False, lo
     if not exp.is_sweep:
         raise HilError(f"{exp.source}: not a sweep (no [sweep] variants or grid)")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        clear_outputs(out)          # a single run's trace and signals, an earlier sweep's variants
+    except OSError as exc:
+        raise HilError(f"cannot create the output directory {out}: {exc}") from None
     windows = exp.windows
     window = windows[0] if windows else None
     rows = []
