@@ -9,3 +9,8 @@ class HilError(Exception):
 
 class ExperimentError(HilError):
     """An experiment file or dict is invalid; the message names the file, the key and what was expected."""
+
+
+class OutputError(HilError):
+    """A file of the run could not be written (disk full, file too large, read-only, gone); the
+    message names the file and the system's reason."""

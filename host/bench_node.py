@@ -37,6 +37,8 @@ from dbc.seq import seq_ahead
 from host.bench import Bench
 
 INIT, RUNNING, SAFE, DONE = BenchState.INIT, BenchState.RUNNING, BenchState.SAFE, BenchState.DONE
+#: Runtime parameters the bench node takes itself (the plant's are host.bench's BENCH_PARAMS).
+NODE_PARAMS = ("bench.reset",)
 
 
 class BenchNode(BusNode):
@@ -84,7 +86,8 @@ class BenchNode(BusNode):
         self.pwm_deferred = 0       # applied at a later PWM update than the one after their sample
         self.design_delay = max(1, int(design_delay))   # the periods the design expects (the bus's budget)
         self.pwm_off_design = 0     # applied later than that
-        self.safe_at: int | None = None     # sample of the SAFE transition
+        self.safe_at: int | None = None     # sample of the (last) SAFE transition
+        self.resets = 0             # SAFE cleared by bench.reset
 
     def has_duties_for(self, k: int) -> bool:
         """Whether the duties computed from the samples of ``k`` have come."""
@@ -156,7 +159,7 @@ class BenchNode(BusNode):
                 "pwm_deferred": self.pwm_deferred, "pwm_off_design": self.pwm_off_design,
                 "bad_frames": self.bad_frames, "params_refused": self.params_refused,
                 "state": self.state, "fault": self.fault,
-                "safe_at_sample": self.safe_at, "samples": self.k + 1,
+                "safe_at_sample": self.safe_at, "resets": self.resets, "samples": self.k + 1,
                 "rx": self.rx_stats(), "plant": self.bench.stats()}
 
     def go_safe(self, fault: int, announce: bool = True) -> None:
@@ -191,7 +194,25 @@ class BenchNode(BusNode):
         self.bench.set_active_load(f.Ref_Load)
 
     def on_param(self, name: str, value: float) -> bool:
+        if name in NODE_PARAMS:     # bench.reset
+            return self.reset(value)
         return self.bench.set_param(name, value)
+
+    def reset(self, value: float = 1.0) -> bool:
+        """The bench's reset (``bench.reset`` = 1), as an operator's reset button: a SAFE bench
+        (gates off after a PWM timeout, a stop) is RUNNING again with no fault, its PWM watchdog
+        rearmed; the gates follow the duties' enable from the next PWM update (a target that is
+        itself in SAFE keeps them off until its ``ctrl.reset``). The heartbeat says so at once.
+        Refused (False) for any other value; a bench that is not SAFE is left as it is."""
+        if value != 1.0:
+            return False
+        if self.state == SAFE:
+            self.state = RUNNING
+            self.fault = BenchFault.NONE
+            self.pwm_missing = 0
+            self.resets += 1
+            self.send_status()
+        return True
 
     def send_status(self, state: int | None = None) -> None:
         """A heartbeat now (e.g. the final one with DONE, or SAFE with the fault code)."""

@@ -447,3 +447,45 @@ def test_a_stopped_target_stays_stopped_on_the_emulated_bus(tmp_path):
     t = r.metrics["nodes"]["target"]
     assert t["samples"] == round(0.2 / T_s)
     assert r.metrics["bus_timing"]["tx_dropped"] == {} and r.metrics["faults"]["trace_complete"]
+
+
+def test_bench_reset_clears_its_safe_state_and_the_motor_runs_again(tmp_path):
+    """The duties lost for 40 samples from k0: the bench goes SAFE at k0 + 10 (gates off). The
+    operator's reset, ``bench.reset`` = 1 at k0 + 300, makes it RUNNING again with no fault (its
+    heartbeat says so at once); the target's duties, which came back meanwhile, drive the motor
+    again: voltage applied and the speed back near its reference by the end."""
+    k0, k1 = 1500, 1800
+    r = run(tmp_path, "benchreset", duration=0.5,
+            faults=[{"kind": "drop", "frame": "TGT_Pwm", "t": k0 * T_s, "count": 40}],
+            schedule=[{"t": k1 * T_s, "param": {"bench.reset": 1}}])
+    b = r.metrics["nodes"]["bench"]
+    assert b["safe_at_sample"] == k0 + 10 and b["resets"] == 1
+    assert b["state"] == BenchState.RUNNING and b["fault"] == BenchFault.NONE
+    sts = [(round(t / T_s), d) for t, d in frames(r, "BENCH_Status")]
+    safe = [k for k, d in sts if d["BenchSts_State"] == BENCH_SAFE]
+    back = [k for k, d in sts if k > k0 + 10 and d["BenchSts_State"] == BenchState.RUNNING]
+    assert safe and min(safe) == k0 + 10 and max(safe) < k1
+    # the reset is taken as the bench polls before sampling k1: its heartbeat carries k1 - 1
+    assert back and back[0] == k1 - 1 and d_fault_none(sts, back[0])
+    states = {round(t / T_s): d["Aux_BenchState"] for t, d in frames(r, "BENCH_Aux")}   # every 1 ms
+    assert states[k1 - 10] == BENCH_SAFE and states[k1] == BenchState.RUNNING
+    sig = r.signals
+    u = np.hypot(sig["Tru_UsA"], sig["Tru_UsB"])
+    off = u[k0 + 12:k1 - 2]
+    assert np.all(off[np.isfinite(off)] < 1e-9)                 # gates off while SAFE
+    on = u[k1 + 4:]
+    assert np.nanmax(on) > 1.0                                   # driven again after the reset
+    w = sig["Tru_Speed"]
+    assert abs(np.nanmean(w[-200:]) - 30.0) < 3.0                # back on its reference (30 rad/s)
+
+
+def d_fault_none(sts: list[tuple[int, dict]], k: int) -> bool:
+    return all(d["BenchSts_Fault"] == BenchFault.NONE for kk, d in sts if kk == k)
+
+
+def test_bench_reset_takes_only_one():
+    from hil.errors import ExperimentError
+    d = copy.deepcopy(BASE)
+    d["schedule"] = d["schedule"] + [{"t": 0.2, "param": {"bench.reset": 2}}]
+    with pytest.raises(ExperimentError, match=r"bench\.reset"):
+        Experiment.from_dict(d, "x")

@@ -31,6 +31,7 @@ from firmware_model import app as target_app
 from hil.experiment import MODES, PARAMS
 from hil.running.manager import ManagerState
 from host import bench as bench_plant
+from host import bench_node
 
 
 def test_the_shipped_dbc_states_the_protocol():
@@ -60,7 +61,7 @@ def test_the_codes_the_code_uses_are_the_dbcs():
 def test_every_parameter_has_an_id_and_an_owner_that_takes_it():
     assert set(PARAMS) == set(ParamId.__members__)
     assert set(PARAM_NAMES.values()) == set(PARAMS)
-    bench_side = set(bench_plant.BENCH_PARAMS) | set(bench_plant.SENSOR_FAULTS)
+    bench_side = set(bench_plant.BENCH_PARAMS) | set(bench_plant.SENSOR_FAULTS) | set(bench_node.NODE_PARAMS)
     assert bench_side == {p for p, node in PARAMS.items() if node == "BENCH"}
     assert set(target_app.TARGET_PARAMS) == {p for p, node in PARAMS.items() if node == "TARGET"}
 

@@ -22,7 +22,7 @@ LOADS = ("brake", "active", "none")
 # them; the IDs are the DBC's Param_Id value table (checked against it when the rig starts).
 PARAMS = {
     "motor.R_s": "BENCH", "motor.R_R": "BENCH", "motor.L_M": "BENCH", "motor.L_sigma": "BENCH",
-    "motor.J": "BENCH", "motor.F": "BENCH", "inverter.u_dc": "BENCH",
+    "motor.J": "BENCH", "motor.F": "BENCH", "inverter.u_dc": "BENCH", "bench.reset": "BENCH",
     "est.R_s": "TARGET", "est.R_R": "TARGET", "est.L_M": "TARGET", "est.L_sigma": "TARGET",
     "ctrl.speed_kp": "TARGET", "ctrl.speed_ki": "TARGET", "ctrl.reset": "TARGET",
     # Sensor faults of the bench (host.bench.SensorFaults).

@@ -30,9 +30,10 @@ class ScheduleEntry:
 
 def param_rule(name: str) -> tuple[str, Any]:
     """What a parameter's value must be: (description, predicate)."""
-    if name in ("fault.enc_line_loss", "fault.torque_dropout", "ctrl.reset"):
-        return ("0 or 1" if name != "ctrl.reset" else "1"), (
-            (lambda v: v in (0.0, 1.0)) if name != "ctrl.reset" else (lambda v: v == 1.0))
+    if name in ("ctrl.reset", "bench.reset"):
+        return "1", (lambda v: v == 1.0)
+    if name in ("fault.enc_line_loss", "fault.torque_dropout"):
+        return "0 or 1", (lambda v: v in (0.0, 1.0))
     if name in ("fault.ia_offset", "fault.ib_offset", "fault.ia_drift", "fault.ib_drift"):
         return "a finite number", (lambda v: True)
     if name.startswith("ctrl.") or name == "fault.enc_glitch_rate":

@@ -97,7 +97,8 @@ class WireChannel:
         self.inflight: list[Any] | None = None     # the entry on the wire, with its end appended
         self.busy_until = -1e300
         self.now = -1e300               # decisions are made up to here
-        #: frame ID -> [count, summed latency, largest latency, summed wire time, histogram (1 us bins)]
+        #: frame ID -> [count, summed latency, largest latency, summed wire time, histogram (1 us bins,
+        #: up to the largest latency's; the last of HIST_BINS holds the rest)]
         self._stats: dict[int, list[Any]] = {}
         self.log = array("d")           # (ID, latency, wire time) per frame since the last fold
         # busy time: the running sum, and its value at each WINDOW boundary crossed (from t = 0)
@@ -138,13 +139,16 @@ class WireChannel:
             sel = inv == j
             st = self._stats.get(fid)
             if st is None:
-                st = self._stats[fid] = [0, 0.0, 0.0, 0.0, np.zeros(HIST_BINS, dtype=np.int64)]
+                st = self._stats[fid] = [0, 0.0, 0.0, 0.0, np.zeros(0, dtype=np.int64)]
             lj = lat[sel]
             st[0] += int(lj.size)
             st[1] += float(lj.sum())
             st[2] = max(st[2], float(lj.max()))
             st[3] += float(dur[sel].sum())
-            st[4] += np.bincount(bins[sel], minlength=HIST_BINS)
+            h = np.bincount(bins[sel])          # up to the largest latency's bin: a few hundred
+            if h.size > st[4].size:
+                st[4] = np.concatenate([st[4], np.zeros(h.size - st[4].size, dtype=np.int64)])
+            st[4][:h.size] += h
         del a
         self.log = array("d")
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from dbc import DBC_PATH
 from dbc.codec import RigCodec
+from hil.errors import OutputError
 from hil.results import metrics
 from hil.results.signals import SignalTable, write_signals
 from hil.running.plan import RunPlan
@@ -110,7 +111,7 @@ def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tra
     T_s = board.T_s
     n_done = rec.samples
     sig = SignalTable(rec.tables, T_s, n_done, plan.calibration, dbc=dbc_path)   # columns built on demand
-    sig_path = write_signals(out / "signals", sig, signals_format) if n_done else None
+    sig_path, sig_error = _signals(out, sig, signals_format) if n_done else (None, None)
     settle = plan.metrics.settle
     sim_time = n_done * T_s
     sizes = {c.frame_id: (c.length, c.is_fd) for c in codec.by_name.values()}
@@ -152,11 +153,67 @@ def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tra
         "bus": rec.bus,
     }
     if figures and n_done > 1:
-        from hil.results.figures import run_figures
-        run_figures(sig, out, rec.slots, exp.name)
-    (out / "metrics.json").write_text(json.dumps(m, indent=2, default=float) + "\n")
-    (out / "run.json").write_text(json.dumps(run, indent=2, default=str) + "\n")
+        _figures(sig, out, rec.slots, exp.name, (run, m))
+    if sig_error:
+        run["signals_error"] = m["signals_error"] = sig_error
+    write_run_json(out, run)            # first: into the space reserved at the start
+    _write_metrics(out, m)
+    if sig_error and rec.ended != "write_error":    # (a run stopped by a write error says that first)
+        raise OutputError(f"writing the signals: {sig_error}; the trace and run.json are in {out}")
     return RunResult(out, trace, sig_path, m, run, sig)
+
+
+def _write_metrics(out: Path, m: dict[str, Any]) -> None:
+    try:
+        (out / "metrics.json").write_text(json.dumps(m, indent=2, default=float) + "\n")
+    except OSError as exc:
+        raise OutputError(f"{out / 'metrics.json'}: {exc.strerror or exc} (run.json was written: "
+                          f"the run ended {m['ended']})") from None
+
+
+def _signals(out: Path, sig: SignalTable, fmt: str) -> tuple[Path | None, str | None]:
+    """The signals file, or the reason it could not be written (the disk full: the trace and
+    run.json still say what was run)."""
+    try:
+        return write_signals(out / "signals", sig, fmt), None
+    except OSError as exc:
+        return None, f"{exc.filename or out / 'signals'}: {exc.strerror or exc}"
+
+
+def _figures(sig: SignalTable, out: Path, slots: tuple[str, ...], name: str, into: tuple[dict, ...]) -> None:
+    from hil.results.figures import run_figures
+    try:
+        run_figures(sig, out, slots, name)
+    except OSError as exc:
+        for d in into:
+            d["figures_error"] = f"{exc.filename or out}: {exc.strerror or exc}"
+
+
+RUN_JSON_RESERVE = 256 << 10        # bytes run.json holds from the start (the disk may fill up later)
+
+
+def reserve_run_json(out: Path, exp: Any) -> None:
+    """run.json at the start of a run: ``"ended": "running"``, padded to RUN_JSON_RESERVE bytes, so
+    that the run's end can be written into space already held even if the disk fills up during the
+    run (:func:`write_run_json`), and a run killed outright leaves a run.json that says it did not end."""
+    head = json.dumps({"experiment": exp.name, "source": exp.source, "ended": "running",
+                       "command": sys.argv}, indent=2, default=str)
+    (out / "run.json").write_text(head + "\n" + " " * max(0, RUN_JSON_RESERVE - len(head) - 2) + "\n")
+
+
+def write_run_json(out: Path, run: dict[str, Any]) -> None:
+    """The final run.json, over the reserved one where it fits (no new disk space needed)."""
+    path = out / "run.json"
+    text = (json.dumps(run, indent=2, default=str) + "\n").encode()
+    try:
+        if path.is_file() and path.stat().st_size >= len(text):
+            with open(path, "r+b") as f:
+                f.write(text)
+                f.truncate()
+        else:
+            path.write_bytes(text)
+    except OSError as exc:
+        raise OutputError(f"{path}: {exc.strerror or exc} (the run ended {run.get('ended')})") from None
 
 
 #: What a run (single or sweep) writes at the top of its directory, besides trace.* and signals.*.

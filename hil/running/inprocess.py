@@ -32,12 +32,12 @@ import numpy as np
 
 from dbc import DBC_PATH
 from dbc.codec import RigCodec
-from hil.errors import HilError
+from hil.errors import HilError, OutputError
 from hil.experiment import Experiment
 from hil.interfaces.virtual import WIRES
 from hil.interfaces.wire import Wires
 from hil.results.bustiming import bus_timing
-from hil.results.rundir import RunRecord, RunResult, clear_outputs, write_results
+from hil.results.rundir import RunRecord, RunResult, clear_outputs, reserve_run_json, write_results
 from hil.results.signals import check_format
 from hil.running import nodes
 from hil.running.fault_report import fault_report
@@ -108,6 +108,7 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
     try:
         out.mkdir(parents=True, exist_ok=True)
         clear_outputs(out)          # an earlier run's files this one might not overwrite
+        reserve_run_json(out, exp)
     except OSError as exc:
         raise HilError(f"cannot create the output directory {out}: {exc}") from None
     return _InProcessRun(plan, codec, out, interface, trace_format).run(
@@ -162,10 +163,12 @@ class _InProcessRun:
                 b.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in node.rx_ids])
 
     def _close(self) -> None:
-        self.recorder.close()
-        for b in (self.hil_bus, self.bench_bus, self.target_bus):
-            b.shutdown()
-        WIRES.pop(self.channel, None)
+        try:
+            self.recorder.close()
+        finally:
+            for b in (self.hil_bus, self.bench_bus, self.target_bus):
+                b.shutdown()
+            WIRES.pop(self.channel, None)
 
     def run(self, signals_format: str, figures: bool, progress: bool, dbc_path: str | Path) -> RunResult:
         plan = self.plan
@@ -187,6 +190,8 @@ class _InProcessRun:
             ended = "terminated"
         except KeyboardInterrupt:
             ended = "interrupted"
+        except OutputError as exc:          # the disk full, the file too large: stop, say which file
+            ended, error = "write_error", str(exc)
         except Exception as exc:   # a node crashed: keep what it did, say what happened
             ended = "crashed"
             where = traceback.format_exc(limit=-1).strip().splitlines()[-2].strip()
@@ -200,7 +205,12 @@ class _InProcessRun:
                     loop.drain(wires)
             except Exception:  # the manager itself may be what crashed
                 pass
-            self._close()
+            try:
+                self._close()
+            except OutputError as exc:      # the last batch or the trace's end could not be written
+                if ended == "completed":
+                    ended = "write_error"
+                error = error or str(exc)
             bar.close()
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
         rec = self._record(loop.k, ended, error, wall, cpu, started)
@@ -235,6 +245,9 @@ def _raise_for(ended: str, error: str | None, name: str, k: int, out: Path) -> N
         raise Terminated
     if ended == "interrupted":
         raise KeyboardInterrupt
+    if ended == "write_error":
+        raise OutputError(f"{name}: the run stopped at sample {k}: {error}; the trace written so far is "
+                          f"readable, and {out / 'run.json'} says how the run ended")
     if ended == "crashed":
         raise NodeCrashedError(f"{name}: the run crashed: {error}; the trace and results up to "
                                f"sample {k} are in {out}")

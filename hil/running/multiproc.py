@@ -23,7 +23,7 @@ import can
 from dbc.codec import RigCodec
 from hil.errors import HilError
 from hil.experiment import Experiment
-from hil.results.rundir import RunRecord, RunResult, clear_outputs, write_results
+from hil.results.rundir import RunRecord, RunResult, clear_outputs, reserve_run_json, write_results
 from hil.running.handoff import ROLES, read_results
 from hil.running.loss import frame_accounting
 from hil.running.node import HEARTBEAT_TIMEOUT, RX_BUFFER, START_TIMEOUT
@@ -86,13 +86,7 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
     # out_dir as it was.
     check_bus_opens(bus, interface, channel)
     RunPlan.of(exp, emulated=False)   # a configuration the nodes would refuse: an error before any process starts
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        clear_outputs(out)          # an earlier run's files (node-*, another trace format, ...)
-    except OSError as exc:
-        raise HilError(f"cannot create the output directory {out}: {exc}") from None
-    (out / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
+    out = _prepare(Path(out_dir), exp)
     args = ["--dir", str(out), "--interface", interface, "--channel", channel, "--clock", clock,
             "--trace-format", trace_format, "--overrun", overrun, "--max-overruns", str(max_overruns),
             "--rx-buffer", str(rx_buffer), "--wait-logger"]
@@ -137,6 +131,19 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
     if ended == "interrupted":
         raise KeyboardInterrupt
     return res
+
+
+def _prepare(out: Path, exp: Experiment) -> Path:
+    """The run directory: created, an earlier run's files (node-*, another trace format, ...)
+    cleared, run.json reserved, the experiment for the nodes."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        clear_outputs(out)
+        reserve_run_json(out, exp)
+        (out / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
+    except OSError as exc:
+        raise HilError(f"cannot prepare the output directory {out}: {exc}") from None
+    return out
 
 
 def _wait(procs: dict[str, subprocess.Popen], t: float) -> None:

@@ -21,6 +21,7 @@ import can
 import numpy as np
 
 from dbc.codec import FrameDecodeError, RigCodec
+from hil.errors import OutputError
 from hil.traces.blf_batch import BatchBLFWriter
 from hil.traces.columns import ColumnStore, ColumnTable
 
@@ -99,6 +100,8 @@ class TraceRecorder:
         self.undecodable = 0
         self.error_frames = 0
         self.frames = 0
+        self.unwritten = 0          # frames that could not be written (the disk full, ...): counted
+        self.write_error: str | None = None
         self.closed = False
         self._pending: list[can.Message] = []
         self._drain = getattr(bus, "drain", None)
@@ -137,9 +140,18 @@ class TraceRecorder:
         self._pending = []
         if self.sort:       # several wire channels deliver in turn: the trace in time order
             msgs.sort(key=_TS)
+        if self.write_error is not None:        # the trace is broken off: counted, not written
+            self.unwritten += len(msgs)
+            return
         self.frames += len(msgs)
         with signals_held():
-            self._write(msgs)
+            try:
+                self._write(msgs)
+            except OSError as exc:
+                self.frames -= len(msgs)
+                self.unwritten += len(msgs)
+                self.write_error = f"{exc.filename or self.path}: {exc.strerror or exc}"
+                raise OutputError(f"writing the trace: {self.write_error}") from None
 
     def _write(self, msgs: list[can.Message]) -> None:
         m = len(msgs)
@@ -203,8 +215,11 @@ class TraceRecorder:
             self.store.tables[c.name].append([g_ts, *cols])
 
     def stats(self) -> dict:
-        return {"frames": self.frames, "unknown": self.unknown, "undecodable": self.undecodable,
-                "error_frames": self.error_frames}
+        out = {"frames": self.frames, "unknown": self.unknown, "undecodable": self.undecodable,
+               "error_frames": self.error_frames}
+        if self.write_error is not None:
+            out.update(write_error=self.write_error, frames_unwritten=self.unwritten)
+        return out
 
     def close(self) -> None:
         """Drain what is left on the bus, write it and close the trace properly."""
@@ -215,9 +230,14 @@ class TraceRecorder:
                 self.poll()
                 self.flush()
             finally:
-                self.writer.stop()
-                self.store.close_files()
                 self.closed = True
+                try:
+                    self.writer.stop()
+                    self.store.close_files()
+                except OSError as exc:
+                    if self.write_error is None:
+                        self.write_error = f"{exc.filename or self.path}: {exc.strerror or exc}"
+                        raise OutputError(f"closing the trace: {self.write_error}") from None
 
     def tables(self) -> dict[str, tuple[tuple[str, ...], ColumnTable]]:
         """Decoded rows per message name: (("timestamp", signals...), table), where the table
