@@ -56,8 +56,10 @@ class _Pipe:
         os.write(self.w, json.dumps(msg).encode() + b"\0")
         end = time.monotonic() + timeout
         while True:
-            for m in self._read(end):
+            got = self._read(end)
+            for i, m in enumerate(got):
                 if m.get("id") == self.n:
+                    self.events.extend(got[i + 1:])     # what came after the reply in the same read
                     if "error" in m:
                         raise RuntimeError(f"{method}: {m['error']}")
                     return m.get("result", {})
@@ -118,7 +120,7 @@ def open_page(path: Path, browser: str, settle: float = 0.5) -> PageReport:
         pipe.wait_event("Page.loadEventFired")
         time.sleep(settle)
         rep.images = pipe.send("Runtime.evaluate", {"returnByValue": True, "expression": (
-            "Array.from(document.images).map(i => ({src: i.getAttribute('src').slice(0, 60), "
+            "Array.from(document.images).map(i => ({src: (i.getAttribute('src') || '').slice(0, 60), "
             "complete: i.complete, width: i.naturalWidth, height: i.naturalHeight}))")}, session=s)["result"]["value"]
         rep.title = pipe.send("Runtime.evaluate", {"expression": "document.title", "returnByValue": True},
                               session=s)["result"]["value"]

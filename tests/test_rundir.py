@@ -14,16 +14,42 @@ from hil.traces.readers import read_frames
 
 
 def test_clear_outputs_removes_only_the_rigs_own_files(tmp_path):
-    for name in ("trace.asc", "signals.csv", "metrics.json", "run.json", "report.html", "speed.png",
-                 "node-bench.json", "notes.txt", "trace.txt", "my_signals.csv"):
+    for name in ("trace.asc", "signals.csv", "metrics.json", "report.html", "speed.png",
+                 "node-bench.json", "node-notes.txt", "notes.txt", "trace.txt", "my_signals.csv"):
         (tmp_path / name).write_text("x")
-    (tmp_path / "00_a").mkdir()
-    (tmp_path / "00_a" / "run.json").write_text("{}")
-    (tmp_path / "01_mine").mkdir()                      # not a run's: no run.json
+    for d in ("00_a", "2024_baseline"):                 # a listed variant; a user's run that is not
+        (tmp_path / d).mkdir()
+        (tmp_path / d / "run.json").write_text("{}")
+    (tmp_path / "01_mine").mkdir()
+    (tmp_path / "run.json").write_text(json.dumps({"ended": "completed", "command": ["hil"],
+                                                   "variants": ["00_a"]}))
     gone = clear_outputs(tmp_path)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["01_mine", "my_signals.csv", "notes.txt", "trace.txt"]
-    assert "00_a/" in gone and "trace.asc" in gone
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["01_mine", "2024_baseline", "my_signals.csv",
+                                                          "node-notes.txt", "notes.txt", "trace.txt"]
+    assert "00_a/" in gone and "trace.asc" in gone and "run.json" in gone
     assert clear_outputs(tmp_path / "absent") == []
+
+
+def test_clear_outputs_touches_nothing_without_the_rigs_run_json(tmp_path):
+    for name in ("trace.blf", "metrics.json", "report.html"):
+        (tmp_path / name).write_text("x")
+    (tmp_path / "run.json").write_text('{"mine": true}')     # somebody else's run.json
+    assert clear_outputs(tmp_path) == []
+    assert len(list(tmp_path.iterdir())) == 4
+
+
+def test_a_single_run_after_a_sweep_leaves_no_variant_behind(tmp_path):
+    from hil import Experiment, load_experiment
+    from hil.running.inprocess import run_experiment
+    from hil.running.sweep import run_sweep
+    d = load_experiment("hgo_theta").truncated(0.02).to_dict()
+    d["sweep"] = {"grid": {"target.estimator_options.hgo.theta": [20.0, 40.0]}}
+    d["metrics"]["windows"] = {}
+    run_sweep(Experiment.from_dict(d), tmp_path, log=lambda *a: None)
+    assert len([p for p in tmp_path.iterdir() if p.is_dir()]) == 2
+    run_experiment(load_experiment("hgo_sensored_step").truncated(0.01), tmp_path)
+    assert not [p for p in tmp_path.iterdir() if p.is_dir()]
+    assert json.loads((tmp_path / "run.json").read_text())["ended"] == "completed"
 
 
 def test_a_new_trace_format_leaves_no_old_trace_behind(tmp_path):

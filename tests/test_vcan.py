@@ -147,7 +147,10 @@ def test_rig_on_vcan0_matches_one_process_and_candump_sees_it(tmp_path):
     finally:
         dump.terminate()
         dump.wait(5)
-    assert multi.metrics["ended"] == "completed"
+    nodes = multi.metrics["nodes"]
+    assert multi.metrics["ended"] == "completed", (     # say why, if not
+        nodes["exit_codes"], multi.metrics.get("error"), multi.metrics["samples"],
+        {r: {k: nodes[r].get(k) for k in ("state", "fault", "exit", "samples_done")} for r in ("bench", "target")})
     assert same_signals(multi.signals, one.signals) == []
     loss = multi.metrics["frame_loss"]          # every frame the nodes sent, in the trace
     assert multi.metrics["trace_complete"] is True and loss["lost_total"] == 0 and loss["kernel_drops"] == 0

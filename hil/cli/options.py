@@ -27,6 +27,13 @@ def _positive_int(s: str) -> int:
     return v
 
 
+def _socket_bytes(s: str) -> int:
+    v = _positive_int(s)
+    if v > 2**31 - 1:
+        raise argparse.ArgumentTypeError(f"expected at most 2147483647 bytes (a socket option), got {s!r}")
+    return v
+
+
 def _seed(s: str) -> int:
     v = _nonneg_int(s)
     if v > 2**63 - 1:

@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any
 
-from hil.cli.options import _nonneg_int, _positive_int, add_run_options, check_run_args, write_report_unless
+from hil.cli.options import _nonneg_int, _socket_bytes, add_run_options, check_run_args, write_report_unless
 from hil.errors import HilError
 
 
@@ -22,7 +22,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
                    help="wall clock: late samples run back to back (queue), realign and count (count), "
                         "or stop after --max-overruns (stop)")
     g.add_argument("--max-overruns", type=_nonneg_int, default=100)
-    g.add_argument("--rx-buffer", type=_positive_int, default=None, metavar="BYTES",
+    g.add_argument("--rx-buffer", type=_socket_bytes, default=None, metavar="BYTES",
                    help="the logger's socket receive buffer on SocketCAN (default 4 MiB; the kernel may cap "
                         "it, and the run says so)")
     g.add_argument("--allow-loss", action="store_true",

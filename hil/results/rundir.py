@@ -210,8 +210,10 @@ def write_run_json(out: Path, run: dict[str, Any]) -> None:
             with open(path, "r+b") as f:
                 f.write(text)
                 f.truncate()
-        else:
-            path.write_bytes(text)
+        else:                   # longer than the reserve: whole or not at all
+            tmp = path.with_name("run.json.tmp")
+            tmp.write_bytes(text)
+            tmp.replace(path)
     except OSError as exc:
         raise OutputError(f"{path}: {exc.strerror or exc} (the run ended {run.get('ended')})") from None
 
@@ -220,29 +222,38 @@ def write_run_json(out: Path, run: dict[str, Any]) -> None:
 RUN_FILES = ("metrics.json", "run.json", "report.html", "experiment.json", "speed.png", "flux.png",
              "currents.png", "torque.png", "duties.png", "sweep.png")
 _VARIANT_DIR = re.compile(r"^\d{2,}_")
+#: The files of hil rig's node processes (hil.running.handoff, hil.running.node*).
+NODE_FILES = frozenset({f"node-{r}{x}" for r in ("bench", "target", "manager")
+                        for x in (".json", ".json.tmp", ".started", ".error", ".prof", ".listening")}
+                       | {"node-pids.json", "node-target-turnaround.npy", "node-target-estimators.npz",
+                          "node-manager-tables.npz"})
 
 
 def clear_outputs(out: Path) -> list[str]:
     """Remove what an earlier run left in ``out`` that this run might not overwrite (a trace or
     signals file of another format, a sweep's variant directories under a single run, figures
-    a run without figures would not redraw, the node processes' files). Only the rig's own
-    outputs go: a file of another name, or a directory that is not a run's, stays. Returns the
-    names removed."""
+    a run without figures would not redraw, the node processes' files). Only where ``out`` holds
+    the rig's own run.json, and then only the rig's own outputs: the files it names, and the
+    variant directories that the old sweep's run.json lists. Returns the names removed."""
     from hil.results.formats import FORMATS
     from hil.traces.recorder import TRACE_FORMATS
-    if not out.is_dir():
+    try:
+        old = json.loads((out / "run.json").read_text())
+    except (OSError, ValueError):
+        return []               # not a run directory of the rig's: nothing is touched
+    if not isinstance(old, dict) or "command" not in old or "ended" not in old:
         return []
-    traces = {f"trace{x}" for x in TRACE_FORMATS.values()}
-    signals = {f"signals{f.SUFFIX}" for f in FORMATS.values()}
-    signals |= {f"signals{x}" for f in FORMATS.values() for x in f.SIDECARS}
+    names = set(RUN_FILES) | {f"trace{x}" for x in TRACE_FORMATS.values()} | NODE_FILES
+    names |= {f"signals{f.SUFFIX}" for f in FORMATS.values()}
+    names |= {f"signals{x}" for f in FORMATS.values() for x in f.SIDECARS}
+    variants = {str(v) for v in old.get("variants", ()) if isinstance(v, str)}
     gone = []
     for p in sorted(out.iterdir()):
-        name = p.name
         if p.is_dir() and not p.is_symlink():
-            if _VARIANT_DIR.match(name) and (p / "run.json").is_file():
+            if p.name in variants and _VARIANT_DIR.match(p.name) and (p / "run.json").is_file():
                 shutil.rmtree(p)
-                gone.append(name + "/")
-        elif name in RUN_FILES or name in traces or name in signals or name.startswith("node-"):
+                gone.append(p.name + "/")
+        elif p.name in names:
             p.unlink()
-            gone.append(name)
+            gone.append(p.name)
     return gone

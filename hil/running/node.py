@@ -131,9 +131,9 @@ class NodeProcess:
         if not getattr(self.a, "wait_logger", False):
             return True
         flag = self.dir / "node-manager.listening"
-        end = time.monotonic() + START_TIMEOUT
+        t0 = time.monotonic()
         while not flag.exists():
-            if self.stopped or time.monotonic() > end:
+            if self.stopped or self.start_over(t0, "manager"):
                 return False
             time.sleep(0.01)
         return True
@@ -154,6 +154,19 @@ class NodeProcess:
             self._pids = pids
         pid = pids.get(role)
         return int(pid) if pid is not None else None
+
+    def start_over(self, t0: float, *roles: str) -> bool:
+        """Whether a start-up wait begun at ``t0`` for ``roles`` is over: on the wall clock after
+        START_TIMEOUT; in lockstep after START_TIMEOUT only if one of the peers' processes has
+        exited (or none is known), else after LOCKSTEP_SILENCE (a machine too busy to start a
+        process in 20 s makes the start slower, not a fault)."""
+        waited = time.monotonic() - t0
+        if waited <= START_TIMEOUT:
+            return False
+        if not self.lockstep or waited >= LOCKSTEP_SILENCE:
+            return True
+        pids = [self.peer_pid(r) for r in roles]
+        return any(p is None or not process_alive(p) for p in pids)
 
     def peer_gone(self, role: str, silent_for: float) -> bool:
         """Lockstep: whether the peer ``role``, silent for ``silent_for`` s, is gone: its process

@@ -22,7 +22,6 @@ from hil.running.node import (
     EXIT_PEER_LOST,
     EXIT_STOPPED,
     PWM_WAIT,
-    START_TIMEOUT,
     WALL_PWM_TIMEOUT,
     NodeProcess,
 )
@@ -57,6 +56,9 @@ class BenchProcess(NodeProcess):
         self.bus = self.open_bus()
         self.node = nodes.bench_node(self.plan, self.bus, self.codec, pwm_timeout=pwm_timeout)
         self._hil_sts, self._tgt_sts = self.codec["HIL_Status"], self.codec["TGT_Status"]
+        by = self.codec.by_name
+        self._from_target = frozenset(c.frame_id for n, c in by.items() if n.startswith("TGT_"))
+        self._from_manager = frozenset(c.frame_id for n, c in by.items() if n.startswith("HIL_"))
         self.horizon = -1               # the last sample the manager has scheduled
         self.seen_target = self.seen_manager = False
         self.jitter: list[float] = []
@@ -79,10 +81,10 @@ class BenchProcess(NodeProcess):
         if not self.wait_logger():
             self.bus.shutdown()
             return EXIT_STOPPED if self.stopped else EXIT_PEER_LOST
-        end = time.monotonic() + START_TIMEOUT
+        t0 = time.monotonic()
         last = 0.0
         while not (self.seen_target and self.seen_manager):
-            if self.stopped or time.monotonic() > end:
+            if self.stopped or self.start_over(t0, "target", "manager"):
                 self.node.go_safe(BenchFault.STOPPED)
                 self.node.send_status()
                 self.bus.shutdown()
@@ -119,8 +121,8 @@ class BenchProcess(NodeProcess):
                 return k, EXIT_STOPPED
             if not self.wall:
                 if not self._wait_horizon(min(k, n - 1)):     # never outrun the manager's schedule
-                    node.go_safe(BenchFault.MANAGER_LOST)
-                    return k, EXIT_PEER_LOST
+                    node.go_safe(BenchFault.STOPPED if self.stopped else BenchFault.MANAGER_LOST)
+                    return k, EXIT_STOPPED if self.stopped else EXIT_PEER_LOST
             elif self._pace():
                 node.go_safe(BenchFault.STOPPED)
                 return k, EXIT_STOPPED
@@ -131,38 +133,36 @@ class BenchProcess(NodeProcess):
             if node.state == SAFE:
                 return k, EXIT_PEER_LOST
             if not self.wall and not self._wait_duties(k):
-                node.go_safe(BenchFault.PWM_TIMEOUT)
-                return k, EXIT_PEER_LOST
+                node.go_safe(BenchFault.STOPPED if self.stopped else BenchFault.PWM_TIMEOUT)
+                return k, EXIT_STOPPED if self.stopped else EXIT_PEER_LOST
         return n, EXIT_DONE
 
     def _wait_horizon(self, k: int) -> bool:
         """Lockstep: wait until the manager has scheduled sample k (False: the manager is gone,
-        :meth:`NodeProcess.peer_gone`)."""
-        quiet = time.monotonic()
-        while self.horizon < k:
-            msg = self.bus.recv(PWM_WAIT)
-            if msg is None:
-                if self.stopped or self.peer_gone("manager", time.monotonic() - quiet):
-                    return False
-                continue
-            quiet = time.monotonic()
-            self.handle(msg)
-        return True
+        :meth:`NodeProcess.peer_gone`, or this node is stopped)."""
+        return self._wait(lambda: self.horizon >= k, "manager", self._from_manager)
 
     def _wait_duties(self, k: int) -> bool:
         """Lockstep: wait for the duties of sample k (False: the target is gone,
         :meth:`NodeProcess.peer_gone`, or this node is stopped). A live target that a busy
         machine starves is waited for: that makes the run slower, not a fault."""
-        quiet = time.monotonic()
-        while not self.node.has_duties_for(k):
+        return self._wait(lambda: self.node.has_duties_for(k), "target", self._from_target)
+
+    def _wait(self, done, peer: str, ids: frozenset[int]) -> bool:
+        """Take frames until ``done()``; every PWM_WAIT s look at the peer (its silence counts
+        from its own last frame: other traffic on the bus does not keep it alive)."""
+        quiet = checked = time.monotonic()
+        while not done():
             msg = self.bus.recv(PWM_WAIT)
-            if msg is None:
-                if self.stopped or self.peer_gone("target", time.monotonic() - quiet):
+            now = time.monotonic()
+            if msg is not None:
+                if msg.arbitration_id in ids:
+                    quiet = now
+                self.handle(msg)
+            if msg is None or now - checked >= PWM_WAIT:
+                checked = now
+                if self.stopped or self.peer_gone(peer, now - quiet):
                     return False
-                continue
-            if msg.arbitration_id != self._hil_sts.frame_id:    # the target's frames say it lives
-                quiet = time.monotonic()
-            self.handle(msg)
         return True
 
     def _pace(self) -> bool:

@@ -25,7 +25,6 @@ from hil.running.node import (
     LOOKAHEAD,
     MANAGER_BATCH,
     PWM_WAIT,
-    START_TIMEOUT,
     NodeProcess,
     process_alive,
 )
@@ -88,9 +87,9 @@ class ManagerProcess(NodeProcess):
         """0 once the target and the bench have announced themselves, else the exit code."""
         ids = {self.codec["TGT_Status"].frame_id, self.codec["BENCH_Status"].frame_id}
         present: set[int] = set()
-        end = time.monotonic() + START_TIMEOUT
+        t0 = time.monotonic()
         while present != ids:
-            if self.stopped or time.monotonic() > end:
+            if self.stopped or self.start_over(t0, "target", "bench"):
                 code = EXIT_STOPPED if self.stopped else EXIT_PEER_LOST
                 self.rec.close()
                 self.bus.shutdown()
@@ -120,7 +119,8 @@ class ManagerProcess(NodeProcess):
     def _loop(self) -> int:
         meas, bsts = self.codec[self.plan.can.layout.meas], self.codec["BENCH_Status"]
         mask = (1 << meas.signal_bits(0)) - 1      # the measurement's Seq: 8 or 16 bits
-        last_frame = last_hb = time.monotonic()
+        last_frame = last_hb = checked = t0 = time.monotonic()
+        from_bench = frozenset(c.frame_id for n, c in self.codec.by_name.items() if n.startswith("BENCH_"))
         while True:
             if self.stopped:
                 return EXIT_STOPPED
@@ -129,12 +129,16 @@ class ManagerProcess(NodeProcess):
             if self.k_seen < 0 and now - last_hb > 0.05:     # keep saying RUNNING until the bench starts
                 self.man.send_status(self.ticked)
                 last_hb = now
-            if msg is None:
-                if self._bench_lost(now - last_frame):
+            if msg is not None:
+                self.rec.record(msg)
+                if msg.arbitration_id in from_bench:
+                    last_frame = now
+            if msg is None or now - checked >= 0.5:        # the bench's silence, not the bus's
+                checked = now
+                if self._bench_lost(now - last_frame, t0):
                     return self._bench_exit()
+            if msg is None:
                 continue
-            last_frame = now
-            self.rec.record(msg)
             aid = msg.arbitration_id
             if aid == meas.frame_id:
                 seq = msg.data[0] if mask == 0xFF else msg.data[0] | (msg.data[1] << 8)
@@ -157,12 +161,12 @@ class ManagerProcess(NodeProcess):
             self._said_at = now
             self._drops_said = self.socket.drops
 
-    def _bench_lost(self, silent: float) -> bool:
-        """No frame for ``silent`` s: the bench is gone? Before it starts, after START_TIMEOUT; on
-        the wall clock after HEARTBEAT_TIMEOUT; in lockstep when its process has exited or after
-        LOCKSTEP_SILENCE (:meth:`NodeProcess.peer_gone`)."""
+    def _bench_lost(self, silent: float, t0: float) -> bool:
+        """No frame from the bench for ``silent`` s: is it gone? Before it starts, as
+        :meth:`NodeProcess.start_over` says; on the wall clock after HEARTBEAT_TIMEOUT; in lockstep
+        when its process has exited or after LOCKSTEP_SILENCE (:meth:`NodeProcess.peer_gone`)."""
         if self.k_seen < 0:
-            return silent > START_TIMEOUT
+            return self.start_over(t0, "bench")
         if not self.lockstep:
             return silent > HEARTBEAT_TIMEOUT
         return silent > PWM_WAIT and self.peer_gone("bench", silent)
@@ -182,13 +186,19 @@ class ManagerProcess(NodeProcess):
         its last send), when its process has exited, or (a node started by hand) 1 s after the
         end; at most 30 s in all."""
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 30.0:
+        while time.monotonic() - t0 < 30.0 and not self.stopped:
             if all(self._peer_done(r, time.monotonic() - t0) for r in ("bench", "target")):
                 break
             msg = self.bus.recv(0.02)
             if msg is not None:
                 self.rec.record(msg)
-        while (msg := self.bus.recv(0.2)) is not None:
+        self._drain_quiet(0.2, 2.0)
+
+    def _drain_quiet(self, quiet: float, most: float) -> None:
+        """Record until the bus has been quiet for ``quiet`` s (at most ``most`` s: other traffic
+        on the bus must not keep the logger open)."""
+        end = time.monotonic() + most
+        while not self.stopped and time.monotonic() < end and (msg := self.bus.recv(quiet)) is not None:
             self.rec.record(msg)
 
     def _peer_done(self, role: str, waited: float) -> bool:
@@ -199,6 +209,7 @@ class ManagerProcess(NodeProcess):
 
     def _finish(self, code: int, wall_s: float) -> None:
         self.man.finish(max(self.k_seen, 0), aborted=code != EXIT_DONE)
+        self._drain_quiet(0.1, 1.0)     # its own last HIL_Status back (a real controller echoes at TX-complete)
         self.rec.close()
         handoff.write_manager_tables(self.dir, {name: t.array() for name, (_, t) in self.rec.tables().items()})
         stats = self.rec.stats()

@@ -22,7 +22,6 @@ from hil.running.node import (
     EXIT_STOPPED,
     HEARTBEAT_TIMEOUT,
     PWM_WAIT,
-    START_TIMEOUT,
     NodeProcess,
 )
 
@@ -45,7 +44,8 @@ class TargetProcess(NodeProcess):
         if not self.wait_logger():
             self.bus.shutdown()
             return EXIT_STOPPED if self.stopped else EXIT_PEER_LOST
-        end = quiet = time.monotonic() + START_TIMEOUT
+        t0 = quiet = checked = time.monotonic()
+        from_bench = frozenset(c.frame_id for n, c in self.codec.by_name.items() if n.startswith("BENCH_"))
         try:
             while True:
                 if self.stopped:
@@ -56,20 +56,26 @@ class TargetProcess(NodeProcess):
                     node.send_status(0)
                     last = time.monotonic()
                 msg = self.bus.recv(0.01 if not started else self.wait)
-                if msg is None:
-                    if started and self.lockstep and not self.stopped \
-                            and not self.peer_gone("bench", time.monotonic() - quiet):
-                        continue        # a starved bench makes a lockstep run slower, not a fault
-                    if started or time.monotonic() > end:
-                        app.safe_state(TargetFault.BENCH_LOST)      # no measurements: PWM off
-                        code = EXIT_PEER_LOST
+                now = time.monotonic()
+                if msg is not None:
+                    if msg.arbitration_id in from_bench:
+                        quiet = now
+                    node.handle(msg)
+                    started = started or node.k >= 0
+                    if node.done:
+                        code = EXIT_DONE if node.bench_state == BenchState.DONE else EXIT_PEER_LOST
                         break
-                    continue
-                quiet = time.monotonic()
-                node.handle(msg)
-                started = started or node.k >= 0
-                if node.done:
-                    code = EXIT_DONE if node.bench_state == BenchState.DONE else EXIT_PEER_LOST
+                if not started:
+                    lost = self.start_over(t0, "bench")
+                elif msg is None or now - checked >= self.wait:
+                    checked = now
+                    # wall clock: HEARTBEAT_TIMEOUT of silence; lockstep: the bench's process
+                    lost = now - quiet >= self.wait if not self.lockstep else self.peer_gone("bench", now - quiet)
+                else:
+                    lost = False
+                if lost:
+                    app.safe_state(TargetFault.BENCH_LOST)      # no measurements: PWM off
+                    code = EXIT_PEER_LOST
                     break
         finally:
             self._finish(code)

@@ -11,14 +11,15 @@ from __future__ import annotations
 
 import json
 import re
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hil.errors import HilError
+from hil.errors import HilError, OutputError
 from hil.experiment import Experiment
-from hil.results.rundir import clear_outputs, versions
+from hil.results.rundir import clear_outputs, reserve_run_json, versions, write_run_json
 from hil.running.inprocess import run_experiment
 
 
@@ -65,6 +66,7 @@ def run_sweep(exp: Experiment, out_dir: str | Path, *, figures: bool = False, lo
     try:
         out.mkdir(parents=True, exist_ok=True)
         clear_outputs(out)          # a single run's trace and signals, an earlier sweep's variants
+        reserve_run_json(out, exp)
     except OSError as exc:
         raise HilError(f"cannot create the output directory {out}: {exc}") from None
     windows = exp.windows
@@ -84,10 +86,13 @@ def run_sweep(exp: Experiment, out_dir: str | Path, *, figures: bool = False, lo
     summary = {"experiment": exp.name, "sweep": True, "source": exp.source,
                "window": used.pop() if len(used) == 1 else (window or "steady"),
                "paper": exp.paper, "rows": rows, "wall_time_s": time.perf_counter() - t0}
-    (out / "metrics.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
-    run = {"experiment": exp.to_dict(), "source": exp.source, "variants": [r["dir"] for r in rows],
-           "versions": versions()}
-    (out / "run.json").write_text(json.dumps(run, indent=2, default=str) + "\n")
+    run = {"experiment": exp.to_dict(), "source": exp.source, "ended": "completed",
+           "variants": [Path(r["dir"]).name for r in rows], "versions": versions(), "command": sys.argv}
+    write_run_json(out, run)
+    try:
+        (out / "metrics.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    except OSError as exc:
+        raise OutputError(f"{out / 'metrics.json'}: {exc.strerror or exc}") from None
     if figures:
         from hil.results.figures import sweep_figure
         sweep_figure(rows, out / "sweep.png", exp.name)
