@@ -8,15 +8,19 @@ delay, duplicate, reorder, corrupt, error_frame) hits BENCH_Adc and TGT_Pwm at `
 either node goes off the bus for 0.3 ms about every 5 s. It reports the frames sent, received
 and lost, what the receivers detected against what was injected
 (:func:`hil.running.faults.detection_check`), the final states, and reads the trace file back to
-check that it holds every frame that reached the bus.
+check that it holds every frame that reached the bus; and samples its own resident set every 2 s,
+so that memory that grows with the run shows (flat: at most 10 % from a quarter of the run to
+its end).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import resource
 import sys
 import tempfile
+import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -49,11 +53,41 @@ def soak_experiment(minutes: float, rate: float, seed: int, wire_time: bool = Fa
         "schedule": schedule, "faults": random_faults(duration, rate, seed)}, "benchmarks/soak.py")
 
 
+class RssSampler(threading.Thread):
+    """This process's resident set (MB) every ``every`` seconds while the soak runs."""
+
+    def __init__(self, every: float = 2.0) -> None:
+        super().__init__(daemon=True)
+        self.every, self.curve, self.stop = every, [], threading.Event()
+        self.t0 = time.perf_counter()
+
+    def run(self) -> None:
+        while not self.stop.wait(self.every):
+            for line in Path("/proc/self/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    self.curve.append((round(time.perf_counter() - self.t0, 1), int(line.split()[1]) / 1024))
+
+    def summary(self) -> dict:
+        c = self.curve
+        if len(c) < 4:
+            return {"samples": len(c)}
+        q = {f: c[min(len(c) - 1, int(f * len(c)))][1] for f in (0.25, 0.5, 0.95)}
+        return {"samples": len(c), "rss_mb_25": q[0.25], "rss_mb_50": q[0.5], "rss_mb_95": q[0.95],
+                "growth_25_to_95": q[0.95] / q[0.25] - 1.0,
+                "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+FLAT = 0.10     # memory is flat: it grows by at most 10 % from a quarter of the run to its end
+
+
 def soak(minutes: float, rate: float, seed: int, out: Path, wire_time: bool = False) -> dict:
     exp = soak_experiment(minutes, rate, seed, wire_time)
+    rss = RssSampler()
+    rss.start()
     t0 = time.perf_counter()
     res = run_experiment(exp, out)
     wall = time.perf_counter() - t0
+    rss.stop.set()
     m = res.metrics
     f = m["faults"]
     traced = Counter(msg.arbitration_id for msg in read_frames(res.trace) if not msg.is_error_frame)
@@ -76,6 +110,9 @@ def soak(minutes: float, rate: float, seed: int, out: Path, wire_time: bool = Fa
         "final": {"bench_state": m["nodes"]["bench"]["state"], "target_state": m["nodes"]["target"]["state"],
                   "target_trips": m["nodes"]["target"]["trips"], "ended": m["ended"]},
         "speed_tracking_rms": m["speed_tracking"].get("steady", {}).get("rms"),
+        "memory": rss.summary(),
+        "rig_frame_loss": {k: m[k] for k in ("frame_loss", "trace_complete") if k in m},
+        "recorder": m["nodes"].get("recorder", {}),
     }
 
 
@@ -102,10 +139,16 @@ def main() -> int:
           f"file: {r['frames_missing_from_trace_file'] or 'none'}")
     print(f"final: bench state {r['final']['bench_state']}, target state {r['final']['target_state']}, "
           f"trips {r['final']['target_trips']}, ended {r['final']['ended']}")
+    mem = r["memory"]
+    flat = mem.get("growth_25_to_95", 0.0) <= FLAT
+    if "rss_mb_25" in mem:
+        print(f"memory: {mem['rss_mb_25']:.0f} MB at a quarter of the run, {mem['rss_mb_50']:.0f} MB at half, "
+              f"{mem['rss_mb_95']:.0f} MB at the end ({100 * mem['growth_25_to_95']:+.1f} %; flat: {flat}), "
+              f"peak {mem['peak_mb']:.0f} MB")
     a.json.parent.mkdir(parents=True, exist_ok=True)
     a.json.write_text(json.dumps(r, indent=2) + "\n")
     print(f"wrote {a.json}")
-    return 0 if r["check"]["all_detected"] and not r["frames_missing_from_trace_file"] else 1
+    return 0 if r["check"]["all_detected"] and not r["frames_missing_from_trace_file"] and flat else 1
 
 
 if __name__ == "__main__":

@@ -211,21 +211,36 @@ class MessageCodec:
         ``payloads``, at once: one float64 column per signal in :attr:`signal_names` order, equal
         to what :meth:`decode` gives frame by frame (``tests/test_dbc.py``). Compiled layouts
         only (:attr:`compiled`); the others are decoded frame by frame."""
-        if not self.compiled:
-            raise TypeError(f"{self.name}: not a compiled layout; decode frame by frame")
-        if len(payloads) != count * self.length:
-            raise FrameDecodeError(f"{self.name}: {len(payloads)} bytes is not {count} frames of "
-                                   f"{self.length} bytes")
-        rec = np.frombuffer(payloads, dtype=self.dtype, count=count)
         out = []
-        for name, scale, offset in self._scaling:
-            col = rec[name].astype(np.float64)
+        for col, (_, scale, offset) in zip(self.decode_raw_columns(payloads, count), self._scaling, strict=True):
+            col = col.astype(np.float64)
             if scale != 1.0:
                 col *= scale
             if offset != 0.0:
                 col += offset
             out.append(col)
         return out
+
+    def decode_raw_columns(self, payloads: bytes, count: int) -> list[np.ndarray]:
+        """As :meth:`decode_columns`, the raw values: one column per signal in the dtype of its
+        raw value (``int16`` for a 16-bit signed signal); physical = raw * scale + offset with
+        :meth:`raw_spec`'s scaling."""
+        if not self.compiled:
+            raise TypeError(f"{self.name}: not a compiled layout; decode frame by frame")
+        if len(payloads) != count * self.length:
+            raise FrameDecodeError(f"{self.name}: {len(payloads)} bytes is not {count} frames of "
+                                   f"{self.length} bytes")
+        rec = np.frombuffer(payloads, dtype=self.dtype, count=count)
+        return [rec[name].copy() for name, _, _ in self._scaling]
+
+    def raw_spec(self) -> tuple[tuple[np.dtype, ...], tuple[tuple[float, float], ...]]:
+        """The dtype and (scale, offset) of each signal's raw value, in :attr:`signal_names`
+        order, as :meth:`decode_raw_columns` gives them; float64 and (1, 0) for every signal of a
+        layout that is not compiled (its values are decoded frame by frame to physical ones)."""
+        if not self.compiled:
+            return (np.dtype("<f8"),) * len(self.signal_names), ((1.0, 0.0),) * len(self.signal_names)
+        return (tuple(self.dtype.fields[n][0] for n, _, _ in self._scaling),
+                tuple((scale, offset) for _, scale, offset in self._scaling))
 
     def _saturating_encode(self, values: Sequence[float]) -> bytes:
         if len(values) != len(self.signal_names):

@@ -69,8 +69,15 @@ def unwrap_by_reference(seqs: Any, ts: Any, ref_ts: Any, ref_k: Any, mod: int) -
     multiple of ``mod`` that brings it nearest to the sample ``ref_k`` of the reference frame nearest
     to it in the trace (the bench's heartbeat, which carries k, every 10 ms: always within 128
     samples). Timestamps are only compared with each other, so wall-clock traces work too."""
+    return nearest_reference(unwrap(seqs, mod), ts, ref_ts, ref_k, mod)
+
+
+def nearest_reference(idx: Any, ts: Any, ref_ts: Any, ref_k: Any, mod: int) -> Any:
+    """The second step of :func:`unwrap_by_reference`: each frame's unwrapped index ``idx`` moved by
+    the multiple of ``mod`` that brings it nearest to the reference sample nearest in time (frame by
+    frame, so that it can be applied to a long trace a piece at a time)."""
     import numpy as np
-    idx = unwrap(seqs, mod)
+    idx = np.asarray(idx, dtype=np.int64)
     rt = np.asarray(ref_ts, dtype=np.float64)
     if idx.size == 0 or rt.size == 0:
         return idx

@@ -7,7 +7,6 @@ duties and telemetry values in attributes. No I/O, no clock (the node measures t
 from __future__ import annotations
 
 import math
-from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -23,6 +22,7 @@ from firmware_model.machine_model import MotorModel
 from firmware_model.modulation import duties_to_voltage, svpwm_duties
 from firmware_model.protection import Protection, ProtectionConfig
 from firmware_model.speed_sensor import EncoderSpeed
+from firmware_model.task_timing import TimingHistogram
 
 __all__ = ["FAULT", "FAULT_DC_OVERVOLTAGE", "FAULT_DC_UNDERVOLTAGE", "FAULT_ENCODER", "FAULT_ESTIMATOR_DIVERGED",
            "FAULT_OVERCURRENT", "FAULT_OVERSPEED", "FLUXING", "MODE_FLUX", "MODE_OFF", "MODE_RUN", "OFF", "RUN", "SAFE",
@@ -95,9 +95,9 @@ class TargetApplication:
         self.ifoc = IndirectOrientation(cfg.model, T_s) if cfg.orientation == "indirect" else None
         self._init_compensation(cfg.inverter_model)
         # Optional task timer injected by the node (the application itself has no clock):
-        # per-estimator step times in ns, one entry per sample.
+        # per-estimator step times in ns, in bounded memory (a histogram each, not one entry per sample).
         self.clock: Callable[[], int] | None = None
-        self.est_times = [array("d") for _ in self.estimators]
+        self.est_times = [TimingHistogram() for _ in self.estimators]
         self.n_flux = round(cfg.fluxing_time / T_s)
         self._init_state()
         self.protection = cfg.protection
@@ -234,7 +234,7 @@ class TargetApplication:
             for e, times in zip(self.estimators, self.est_times, strict=True):
                 t0 = clock()
                 e.step(i_alpha, i_beta, u_a, u_b, w_m_meas, theta_m)
-                times.append(clock() - t0)
+                times.add(clock() - t0)
         fb = self.fb
         if fb is None:
             w_fb, psi_a, psi_b = w_m_meas, self.flux_observer.psi_alpha, self.flux_observer.psi_beta

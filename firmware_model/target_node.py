@@ -25,7 +25,6 @@ heartbeat with the fault code at once.
 from __future__ import annotations
 
 import time
-from array import array
 
 import can
 
@@ -34,6 +33,7 @@ from dbc.e2e import Protector, RxMonitor
 from dbc.node import BusNode, template
 from dbc.protocol import BenchState, HilRef, ParamNode, TargetFault
 from firmware_model.app import FAULT, SAFE, TargetApplication
+from firmware_model.task_timing import TimingHistogram
 
 _BENCH_ENDED = (BenchState.SAFE, BenchState.FAULT, BenchState.DONE)
 
@@ -84,7 +84,7 @@ class TargetNode(BusNode):
         self.done = False           # the bench reported the end of the run (or a fault)
         self.overruns = 0
         self.turnaround_us = 0.0
-        self.turnarounds = array("d")   # per-sample turnaround (us), for metrics
+        self.turnarounds = TimingHistogram()   # the turnarounds (us), for metrics, in bounded memory
         self.seq_errors = 0
         self.samples = 0
 
@@ -200,7 +200,7 @@ class TargetNode(BusNode):
         t1 = time.perf_counter_ns()
         ta = (t1 - t0) * 1e-3
         self.turnaround_us = ta
-        self.turnarounds.append(ta)
+        self.turnarounds.add(ta)
         if ta * 1e-6 > self.T_s:
             self.overruns += 1
         self.samples += 1

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 import uuid
+from collections import Counter
 
 import can
 import numpy as np
@@ -21,6 +22,7 @@ from hil import load_experiment
 from hil.errors import HilError
 from hil.running.inprocess import run_experiment
 from hil.running.multiproc import parse_bus, run_rig
+from hil.running.node import process_alive
 from hil.traces.readers import read_frames
 
 TIMING = ("Tel_Turnaround", "Tel_Overruns")    # measured CPU time: the only non-deterministic content
@@ -149,13 +151,7 @@ def _start_rig(tmp_path, bus: str, duration: float = 30.0) -> tuple[subprocess.P
     return p, json.loads((tmp_path / "node-pids.json").read_text())
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    with open(f"/proc/{pid}/stat") as f:              # a zombie is not alive
-        return f.read().split()[2] != "Z"
+_alive = process_alive          # a zombie is not alive
 
 
 def check_killed_target(tmp_path, bus: str) -> None:
@@ -184,6 +180,13 @@ def check_killed_target(tmp_path, bus: str) -> None:
     # lack duties the logger has, or the logger duties the bench has: the trace is only bounded.
     assert (sts[-1]["BenchSts_Sample"] & 0xFFFF) - bench["rx"]["TGT_Pwm"]["last_seq"] == 1
     assert last_pwm <= bench["rx"]["TGT_Pwm"]["last_seq"] + 1
+    # The killed target's frames are still counted (its counts file, node-target.sent): the loss
+    # accounting is exact, not unknown; only the target's frames can be missing from the trace.
+    loss = m["frame_loss"]
+    assert loss["counted_from_files"] == ["target"] and m["trace_complete"] is not None
+    in_trace = Counter(f.arbitration_id for f in frames)
+    assert loss["frames_sent"] == sum(in_trace.values()) + loss["lost_total"] - sum(loss["not_from_the_rig"].values())
+    assert set(loss["lost"]) <= {"TGT_Pwm", "TGT_Telemetry", "TGT_Status"} and not loss["not_from_the_rig"]
 
 
 def test_killed_target_sends_the_bench_to_its_safe_state(tmp_path):

@@ -15,7 +15,7 @@ import pytest
 from dbc.codec import RigCodec
 from hil import load_experiment
 from hil.interfaces.virtual import LockstepVirtualBus
-from hil.results.signals import SignalTable, build_signals
+from hil.results.signals import SignalTable, build_signals, read_signals
 from hil.running.inprocess import run_experiment
 from hil.traces.blf_batch import BatchBLFWriter
 from hil.traces.columns import ColumnStore
@@ -130,9 +130,13 @@ def test_signal_table_is_lazy_and_equals_the_materialised_table(tmp_path):
     assert list(sig) == list(whole) and len(sig) == len(whole) and "Meas_Ia" in sig
     for name in whole:
         assert np.array_equal(sig[name], whole[name], equal_nan=True), name
-    with np.load(res.signals_path) as z:
-        for name in z.files:
-            assert np.array_equal(z[name], whole[name], equal_nan=True), name
+    back = read_signals(res.signals_path)
+    assert list(back) == list(whole)
+    for name in whole:
+        assert np.array_equal(back[name], whole[name], equal_nan=True), name
+    with np.load(res.signals_path) as z:        # the members hold the frames' raw values
+        assert z["Tru_Speed"].dtype == np.int32 and z["Adc_IaAdc"].dtype == np.int16
+        assert np.array_equal(z["Tru_Speed"] * 1e-5, whole["Tru_Speed"])
     # The ASC trace (stock writer path) holds every frame the recorder counted.
     assert sum(1 for _ in can.ASCReader(res.trace)) == res.metrics["nodes"]["recorder"]["frames"]
 

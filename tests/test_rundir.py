@@ -87,16 +87,34 @@ def test_a_full_disk_stops_the_run_names_the_file_and_keeps_the_trace(tmp_path):
     no traceback), the trace written so far is readable, and run.json says write_error with the
     sample reached."""
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "hil", "run", "eckf_sensored_step", "--duration", "1",
+    r = subprocess.run([sys.executable, "-m", "hil", "run", "eckf_sensored_step", "--duration", "3",
                         "--out", str(out), "--no-report", "--no-figures"], preexec_fn=_limit_file_size,
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 2 and "Traceback" not in r.stdout + r.stderr, r.stderr
     assert "trace.blf" in r.stderr and "File too large" in r.stderr and "run.json" in r.stderr
     run = json.loads((out / "run.json").read_text())
     assert run["ended"] == "write_error" and "trace.blf" in run["error"]
-    assert 0 < run["samples_done"] < 10000
+    assert 0 < run["samples_done"] < 30000
     m = json.loads((out / "metrics.json").read_text())
     rec = m["nodes"]["recorder"]
     assert rec["frames_unwritten"] > 0 and "trace.blf" in rec["write_error"]
     frames = list(read_frames(out / "trace.blf"))     # readable: at least what the recorder confirmed
     assert len(frames) >= rec["frames"] > 0
+
+
+def test_a_full_disk_stops_a_rig_run_too(tmp_path):
+    """The same on hil rig (three processes, the limit inherited by each): the manager, which
+    writes the trace, stops at the error; the supervisor says write_error, names the file and
+    exits 2, and the trace so far is readable."""
+    import uuid
+    out = tmp_path / "rig"
+    r = subprocess.run([sys.executable, "-m", "hil", "rig", "eckf_sensored_step", "--bus",
+                        f"hil_uds:w{uuid.uuid4().hex[:8]}", "--duration", "3", "--out", str(out), "--no-report",
+                        "--no-figures"], preexec_fn=_limit_file_size, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2 and "Traceback" not in r.stdout + r.stderr, r.stderr
+    assert "trace.blf" in r.stderr and "File too large" in r.stderr
+    run = json.loads((out / "run.json").read_text())
+    assert run["ended"] == "write_error" and "trace.blf" in run["error"]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["nodes"]["recorder"]["frames_unwritten"] > 0 and m["nodes"]["exit_codes"]["manager"] == 5
+    assert 0 < sum(1 for _ in read_frames(out / "trace.blf")) <= m["nodes"]["recorder"]["frames"]

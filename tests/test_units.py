@@ -77,10 +77,18 @@ def test_read_signals_gives_the_same_columns_and_values(run, tmp_path, fmt):
 
 def test_each_format_stores_them_where_documented(run, tmp_path):
     p = write_signals(tmp_path / "s", run.signals, "npz")
-    with np.load(p) as z:
-        assert z.files == list(run.signals)               # np.load sees the columns only
+    computed = {"t", "k", "Tru_FluxMag", "Meas_Ia", "Meas_Ib", "Meas_Torque", "Meas_Vdc"}
+    with np.load(p) as z:       # the decoded columns' raw values (and presence bits where some lack)
+        stored = [f for f in z.files if not f.endswith(".present")]
+        assert stored == [c for c in run.signals if c not in computed]
+        assert all(f[:-len(".present")] in stored for f in z.files if f.endswith(".present"))
+        assert z["Tel_SpeedEst"].dtype == np.int32 and z["Adc_IaAdc"].dtype == np.int16
     with zipfile.ZipFile(p) as zf:
-        assert json.loads(zf.getinfo("Tel_SpeedEst.npy").comment)["unit"] == "rad/s"
+        meta = json.loads(zf.getinfo("Tel_SpeedEst.npy").comment)
+        assert meta["unit"] == "rad/s" and meta["scale"] == 1e-5 and meta["offset"] == 0
+        doc = json.loads(zf.comment)        # the computed columns' recipes and the table's order
+        assert doc["columns"] == list(run.signals) and set(doc["computed"]) == computed & set(run.signals)
+        assert doc["computed"]["Tru_FluxMag"]["fn"] == "hypot" and doc["computed"]["Meas_Ia"]["unit"] == "A"
     p = write_signals(tmp_path / "s", run.signals, "csv")
     side = json.loads((tmp_path / "s.units.json").read_text())
     assert side["file"] == "s.csv" and side["columns"]["Meas_IaAdc"]["unit"] == "count"

@@ -7,7 +7,7 @@ import sys
 from typing import Any
 
 from hil.cli.options import _nonneg_int, _socket_bytes, add_run_options, check_run_args, write_report_unless
-from hil.errors import HilError
+from hil.errors import HilError, OutputError
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
@@ -68,6 +68,8 @@ def cmd_rig(a: argparse.Namespace) -> int:
     if lost:
         print(f"  warning: {lost}; trace_complete: {str(m.get('trace_complete')).lower()} in metrics.json"
               + (" (allowed by --allow-loss)" if a.allow_loss else ""), file=sys.stderr)
+    if m["ended"] == "write_error":         # as hil run: exit 2, the file named
+        raise OutputError(f"{m.get('error')}; the trace so far and run.json are in {out}")
     if m["ended"] != "completed":
         return 1
     return 0 if m.get("trace_complete") is not False or a.allow_loss else 1

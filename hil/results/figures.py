@@ -9,7 +9,7 @@ decimated for drawing only (at most ``max_points`` per line).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -29,12 +29,48 @@ def _plt() -> Any:
     return plt
 
 
-def _dec(sig: Mapping[str, np.ndarray], max_points: int) -> tuple[slice, np.ndarray]:
-    """The slice that keeps every (n // max_points)-th sample for drawing, and its times."""
-    n = len(sig["t"])
+class Strided(Mapping):
+    """Every ``step``-th sample of a :class:`~hil.results.signals.SignalTable`'s columns, built a
+    block at a time (a figure of an hour's run never holds a whole column)."""
+
+    def __init__(self, sig: Any, step: int) -> None:
+        self.sig, self.step = sig, step
+        self.T_s = sig.T_s
+        self._cache: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        col = self._cache.get(key)
+        if col is None:
+            if key not in self.sig:
+                raise KeyError(key)
+            parts = [blk[key][(-k0) % self.step::self.step] for k0, blk in self.sig.blocks((key,))]
+            col = self._cache[key] = np.concatenate(parts) if parts else np.empty(0)
+        return col
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.sig)
+
+    def __len__(self) -> int:
+        return len(self.sig)
+
+
+def _dec(sig: Mapping[str, np.ndarray], max_points: int) -> tuple[Mapping[str, np.ndarray], slice, np.ndarray]:
+    """The table to draw (every (n // max_points)-th sample), the slice to take of its columns, and
+    its times; a SignalTable is strided a block at a time (:class:`Strided`)."""
+    n = int(sig.n) if hasattr(sig, "blocks") else len(sig["t"])
     step = max(1, n // max_points)
+    if hasattr(sig, "blocks"):
+        view = Strided(sig, step)
+        return view, slice(None), view["t"]
     sl = slice(0, n, step)
-    return sl, sig["t"][sl]
+    return sig, sl, sig["t"][sl]
+
+
+def _period(sig: Mapping[str, np.ndarray]) -> float:
+    """The sample period of the table (of the table strided, when it is)."""
+    if hasattr(sig, "T_s"):
+        return float(sig.T_s)
+    return float(sig["t"][1] - sig["t"][0]) if len(sig["t"]) > 1 else 0.0
 
 
 def run_figures(sig: Mapping[str, np.ndarray], out_dir: str | Path, slots: Sequence[str],
@@ -43,7 +79,7 @@ def run_figures(sig: Mapping[str, np.ndarray], out_dir: str | Path, slots: Seque
     speed.png, flux.png, currents.png, torque.png, and duties.png if the run has the duties."""
     plt = _plt()
     out = Path(out_dir)
-    sl, t = _dec(sig, max_points)
+    sig, sl, t = _dec(sig, max_points)
     slots = list(slots)[:2]
     has = [n for n, (w, _) in zip(slots, SLOT_COLUMNS, strict=False) if w in sig]
     paths = [_save(plt, _speed_figure(plt, sig, sl, t, has), out / "speed.png", title),
@@ -137,7 +173,7 @@ def _duties_figure(plt: Any, sig: Mapping[str, np.ndarray], sl: slice, t: np.nda
     ax[0].legend(fontsize=8)
     if "Tel_Turnaround" in sig:
         ax[1].plot(t, sig["Tel_Turnaround"][sl], lw=0.5, color="0.3")
-        ax[1].axhline(1e6 * float(sig["t"][1] - sig["t"][0]) if len(sig["t"]) > 1 else 0.0,
+        ax[1].axhline(1e6 * _period(sig),
                       color="r", lw=0.8, ls="--", label="sample period")
         ax[1].legend(fontsize=8)
     ax[1].set_ylabel("turnaround (us)")
@@ -153,7 +189,7 @@ def compare_figures(runs: Sequence[tuple[str, Mapping[str, np.ndarray], Sequence
     out = Path(out_dir)
     fig, ax = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
     for label, sig, slots in runs:
-        sl, t = _dec(sig, max_points)
+        sig, sl, t = _dec(sig, max_points)
         ax[0].plot(t, sig["Tru_Speed"][sl], lw=1.0, label=f"{label}: true")
         w, psi = ("Tel_SpeedEst", "Tel_FluxEst") if slots else ("Tel_SpeedMeas", None)
         name = slots[0] if slots else "encoder"
@@ -179,7 +215,7 @@ def signal_figure(sig: Mapping[str, np.ndarray], names: Sequence[str], out: str 
                   title: str = "", max_points: int = 50000) -> Path:
     """Chosen signals of a decoded trace against the experiment's time, one axis each."""
     plt = _plt()
-    sl, t = _dec(sig, max_points)
+    sig, sl, t = _dec(sig, max_points)
     fig, ax = plt.subplots(len(names), 1, figsize=(8, 2.2 * len(names) + 0.6), sharex=True, squeeze=False)
     for a, n in zip(ax[:, 0], names, strict=True):
         a.plot(t, sig[n][sl], lw=0.8)

@@ -16,7 +16,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +26,9 @@ from hil.errors import OutputError
 from hil.results import metrics
 from hil.results.signals import SignalTable, write_signals
 from hil.running.plan import RunPlan
+
+if TYPE_CHECKING:
+    from firmware_model.task_timing import TimingHistogram
 
 
 @dataclass
@@ -61,10 +64,10 @@ class RunRecord:
     wall: float
     ended: str
     started: float
-    turnarounds: np.ndarray
+    turnarounds: TimingHistogram | np.ndarray        # us
     overruns: int
     slots: tuple[str, ...]
-    estimator_ns: dict[str, np.ndarray]
+    estimator_ns: Mapping[str, TimingHistogram | np.ndarray]    # ns
     nodes: dict[str, Any]
     bus: dict[str, Any]
     extra: dict[str, Any] = field(default_factory=dict)
@@ -125,10 +128,10 @@ def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tra
         "wall_time_s": rec.wall,
         "cpu_time_s": rec.cpu,
         "real_time_factor": sim_time / rec.wall if rec.wall > 0 else None,
-        "speed_tracking": metrics.speed_tracking(sig, settle) if n_done else {},
-        "estimation": metrics.estimation(sig, settle, rec.slots, plan.metrics.windows,
-                                         plan.metrics.transient_band) if n_done else {},
+        **(metrics.summary(sig, settle, rec.slots, plan.metrics.windows, plan.metrics.transient_band)
+           if n_done else {"speed_tracking": {}, "estimation": {}}),
         "bus": _bus(rec, sizes, names, sim_time, plan),
+        "sequence": sig.sequence() if n_done else {},
         "target_timing": metrics.timing(rec.turnarounds, T_s, rec.overruns, rec.estimator_ns),
         "nodes": rec.nodes,
         **rec.extra,
@@ -224,9 +227,11 @@ RUN_FILES = ("metrics.json", "run.json", "report.html", "experiment.json", "spee
 _VARIANT_DIR = re.compile(r"^\d{2,}_")
 #: The files of hil rig's node processes (hil.running.handoff, hil.running.node*).
 NODE_FILES = frozenset({f"node-{r}{x}" for r in ("bench", "target", "manager")
-                        for x in (".json", ".json.tmp", ".started", ".error", ".prof", ".listening")}
+                        for x in (".json", ".json.tmp", ".started", ".error", ".prof", ".listening", ".sent")}
                        | {"node-pids.json", "node-target-turnaround.npy", "node-target-estimators.npz",
                           "node-manager-tables.npz"})
+#: The directory of the manager's decoded rows (hil.traces.columns.ColumnStore.keep).
+NODE_DIRS = frozenset({"node-manager-tables"})
 
 
 def clear_outputs(out: Path) -> list[str]:
@@ -250,7 +255,8 @@ def clear_outputs(out: Path) -> list[str]:
     gone = []
     for p in sorted(out.iterdir()):
         if p.is_dir() and not p.is_symlink():
-            if p.name in variants and _VARIANT_DIR.match(p.name) and (p / "run.json").is_file():
+            if (p.name in variants and _VARIANT_DIR.match(p.name) and (p / "run.json").is_file()) or (
+                    p.name in NODE_DIRS):
                 shutil.rmtree(p)
                 gone.append(p.name + "/")
         elif p.name in names:

@@ -23,10 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from dbc.seq import SEQ_MOD, unwrap, unwrap_by_reference
+from dbc.seq import SEQ_MOD
 from hil.errors import HilError
-from hil.results import units
+from hil.results import derived, units
 from hil.results.formats import FORMATS, read_with, sidecars
+from hil.results.sample_index import BLOCK, RowIndex, build_index, column_of
 from hil.results.units import ColumnInfo
 
 PER_SAMPLE = ("BENCH_Meas", "BENCH_Adc", "BENCH_Truth", "TGT_Pwm", "TGT_Telemetry")
@@ -40,14 +41,31 @@ def sample_index(timestamps: np.ndarray, T_s: float, t0: float = 0.0) -> np.ndar
 
 
 class SignalTable(Mapping):
-    """The signal table as a read-only mapping name -> column, each column built when asked
-    for (and not kept), from the per-message tables (``(names, rows)`` with rows a 2-D array or
-    a :class:`~hil.traces.columns.ColumnTable`). Writing it or computing metrics therefore holds a
-    few columns at a time, never the whole table (the last :attr:`CACHED` built are kept).
+    """The signal table as a read-only mapping name -> column, built from the per-message tables
+    (``(names, rows)`` with rows a 2-D array or a :class:`~hil.traces.columns.ColumnTable`) a
+    block of :data:`BLOCK` samples at a time: :meth:`blocks` and :meth:`block` give the table in
+    pieces, so that writing it or computing its metrics holds a few blocks, never a whole column,
+    however long the run; ``table[name]`` builds the whole column (for figures of short runs,
+    tests and small tables; the last :attr:`CACHED` are kept). :meth:`raw_block` and
+    :meth:`scaling` give a decoded column's raw values and how they map to physical ones, and
+    :meth:`recipes` how the computed columns are computed (the signals files store those).
     ``dbc``: the DBC the tables were decoded with (the rig's when None), for the units and
     comments :func:`write_signals` exports."""
 
     CACHED = 4
+    CACHED_BLOCKS = 48
+
+    #: Unit and description of each column computed here rather than decoded from the DBC.
+    DERIVED: Mapping[str, ColumnInfo] = {
+        "t": ColumnInfo("s", "Time of sample k: k*T_s from the start of the run."),
+        "k": ColumnInfo("", "Sample index k (from the frames' sequence counters, unwrapped)."),
+        "Tru_FluxMag": ColumnInfo("Wb", "Magnitude of the true scaled rotor flux: hypot(Tru_PsiA, Tru_PsiB)."),
+        "Meas_Ia": ColumnInfo("A", "Measured phase-a current: Meas_IaAdc through the firmware's calibration."),
+        "Meas_Ib": ColumnInfo("A", "Measured phase-b current: Meas_IbAdc through the firmware's calibration."),
+        "Meas_Torque": ColumnInfo("N.m", "Measured torque (the brake's torque sensor): Meas_TorqueAdc through "
+                                         "the firmware's calibration."),
+        "Meas_Vdc": ColumnInfo("V", "Measured DC-link voltage: Meas_VdcAdc through the firmware's calibration."),
+    }
 
     def __init__(self, tables: Mapping[str, tuple[tuple[str, ...], Any]], T_s: float,
                  n_samples: int, calibration: dict[str, float] | None = None,
@@ -70,17 +88,15 @@ class SignalTable(Mapping):
             for out, srcs in (("Meas_Ia", ("Meas_IaAdc", "Adc_IaAdc")), ("Meas_Ib", ("Meas_IbAdc", "Adc_IbAdc")),
                               ("Meas_Torque", ("Meas_TorqueAdc", "Aux_TorqueAdc")),
                               ("Meas_Vdc", ("Meas_VdcAdc", "Aux_VdcAdc"))):
-                src = next((x for x in srcs if x in self._where and self._has_rows(self._where[x][0])), None)
+                src = next((x for x in srcs if x in self._where and len(self.tables[self._where[x][0]][1])), None)
                 if src is not None:
                     self._derived[out] = (src,)
+        self._recipes = derived.recipes(T_s, self._derived, calibration)
         self._keys = ("t", "k", *self._where, *self._derived)
         self._keyset = frozenset(self._keys)
-        self._index: dict[str, tuple[np.ndarray, np.ndarray, Any]] = {}
-        self._recent: OrderedDict[str, np.ndarray] = OrderedDict()   # the last CACHED columns
-
-    def _has_rows(self, message: str) -> bool:
-        """Whether the message has frames (the layout's other measurement frame has none)."""
-        return len(_column(self.tables[message][1], 0)) > 0
+        self._index: dict[str, RowIndex] = {}
+        self._recent: OrderedDict[str, np.ndarray] = OrderedDict()      # the last CACHED columns
+        self._blocks: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
 
     def __len__(self) -> int:
         return len(self._keys)
@@ -91,103 +107,162 @@ class SignalTable(Mapping):
     def __contains__(self, key: object) -> bool:
         return key in self._keyset
 
-    def _rows(self, name: str) -> tuple[np.ndarray | None, np.ndarray | None, Any]:
-        """(rows kept, their sample index, the table) of a message; None for "all rows" and
-        for "row j is sample j" (a complete per-sample message: the column is the rows)."""
-        c = self._index.get(name)
-        if c is not None:
-            return c
-        _, rows = self.tables[name]
-        seq = _column(rows, 1)
-        if not len(seq):
-            idx = np.empty(0, np.int64)
-        elif name in SEQ_MOD:       # a short counter: put right by the bench's heartbeat, which has k
-            ref = self.tables.get("BENCH_Status")
-            ref_ts, ref_k = (_column(ref[1], 0), _column(ref[1], 2)) if ref is not None else ((), ())
-            idx = unwrap_by_reference(seq, _column(rows, 0), ref_ts, ref_k, SEQ_MOD[name])
-        else:
-            idx = unwrap(seq)       # column 1: the Seq
-        keep = (idx >= 0) & (idx < self.n)
-        ok: np.ndarray | None = None if keep.all() else np.flatnonzero(keep)
-        if ok is not None:
-            idx = idx[ok]
-        if name in HELD:
-            order = np.argsort(idx, kind="stable")
-            ok, idx = (order if ok is None else ok[order]), idx[order]
-        elif ok is None and len(idx) == self.n and (self.n == 0 or (
-                idx[0] == 0 and bool(np.all(np.diff(idx) == 1)))):
-            idx = None
-        self._index[name] = (ok, idx, rows)
-        return ok, idx, rows
+    @property
+    def n_blocks(self) -> int:
+        return -(-self.n // BLOCK)
+
+    def bounds(self, b: int) -> tuple[int, int]:
+        """Samples [k0, k1) of block b."""
+        return b * BLOCK, min(self.n, (b + 1) * BLOCK)
+
+    def _rows(self, name: str) -> RowIndex:
+        r = self._index.get(name)
+        if r is None:
+            rows = self.tables[name][1]
+            ref = None
+            if name in SEQ_MOD and "BENCH_Status" in self.tables:   # a short counter: the heartbeat has k
+                hb = self.tables["BENCH_Status"][1]
+                ref = (column_of(hb, 0), column_of(hb, 2))
+            r = self._index[name] = build_index(name, rows, self.n, ref)
+        return r
 
     def __getitem__(self, key: str) -> np.ndarray:
-        """The column (a cached one is shared: do not modify it in place)."""
+        """The whole column (a cached one is shared: do not modify it in place)."""
         col = self._recent.get(key)
         if col is not None:
             self._recent.move_to_end(key)
             return col
-        col = self._build(key)
+        if key not in self._keyset:
+            raise KeyError(key)
+        col = self._whole(key)
         self._recent[key] = col
         if len(self._recent) > self.CACHED:
             self._recent.popitem(last=False)
         return col
 
+    def _whole(self, key: str) -> np.ndarray:
+        if self.n_blocks <= 1:
+            return self.block(key, 0) if self.n else np.empty(0)
+        return np.concatenate([self.block(key, b) for b in range(self.n_blocks)])
+
     def items(self) -> Iterator[tuple[str, np.ndarray]]:        # type: ignore[override]
-        """Every (name, column), built one at a time and not cached (for writers)."""
+        """Every (name, whole column), built one at a time and not cached."""
         for key in self._keys:
             col = self._recent.get(key)
-            yield key, (col if col is not None else self._build(key))
+            yield key, (col if col is not None else self._whole(key))
 
     def values(self) -> Iterator[np.ndarray]:                    # type: ignore[override]
         for _, col in self.items():
             yield col
 
-    #: Unit and description of each column computed here rather than decoded from the DBC.
-    DERIVED: Mapping[str, ColumnInfo] = {
-        "t": ColumnInfo("s", "Time of sample k: k*T_s from the start of the run."),
-        "k": ColumnInfo("", "Sample index k (from the frames' sequence counters, unwrapped)."),
-        "Tru_FluxMag": ColumnInfo("Wb", "Magnitude of the true scaled rotor flux: hypot(Tru_PsiA, Tru_PsiB)."),
-        "Meas_Ia": ColumnInfo("A", "Measured phase-a current: Meas_IaAdc through the firmware's calibration."),
-        "Meas_Ib": ColumnInfo("A", "Measured phase-b current: Meas_IbAdc through the firmware's calibration."),
-        "Meas_Torque": ColumnInfo("N.m", "Measured torque (the brake's torque sensor): Meas_TorqueAdc through "
-                                         "the firmware's calibration."),
-        "Meas_Vdc": ColumnInfo("V", "Measured DC-link voltage: Meas_VdcAdc through the firmware's calibration."),
-    }
+    def blocks(self, keys: Iterable[str] | None = None) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+        """(k0, {name: samples [k0, k1) of the column}) for each block in turn, of ``keys`` (those
+        in the table; every column when None)."""
+        keys = [k for k in (self._keys if keys is None else keys) if k in self._keyset]
+        for b in range(self.n_blocks):
+            yield b * BLOCK, {k: self.block(k, b) for k in keys}
 
-    def _build(self, key: str) -> np.ndarray:
-        n = self.n
-        if key == "t":
-            return np.arange(n, dtype=np.int64) * self.T_s
-        if key == "k":
-            return np.arange(n, dtype=np.float64)
-        if key in self._where:
-            name, j = self._where[key]
-            ok, idx, rows = self._rows(name)
-            vals = _column(rows, j)
-            if ok is not None:
-                vals = vals[ok]
-            if idx is None:
-                return np.ascontiguousarray(vals)       # row j is sample j
-            col = np.full(n, np.nan)
-            if name in HELD:
-                pos = np.searchsorted(idx, np.arange(n), side="right") - 1
-                have = pos >= 0
-                col[have] = vals[pos[have]]
-            else:
-                col[idx] = vals
-            return col
-        if key in self._derived:
-            if key == "Tru_FluxMag":
-                return np.hypot(self["Tru_PsiA"], self["Tru_PsiB"])
-            cal = self.calibration
-            gain = {"Meas_Ia": "current_gain", "Meas_Ib": "current_gain",
-                    "Meas_Torque": "torque_gain", "Meas_Vdc": "vdc_gain"}[key]
-            return (self[self._derived[key][0]] * cal["adc_lsb"] + cal["adc_mid"]) / cal[gain]
-        raise KeyError(key)
+    def block(self, key: str, b: int) -> np.ndarray:
+        """Samples [k0, k1) of a column (:meth:`bounds`), physical values, NaN where no frame
+        gave one (a cached block is shared: do not modify it in place)."""
+        got = self._blocks.get((key, b))
+        if got is not None:
+            self._blocks.move_to_end((key, b))
+            return got
+        k0, k1 = self.bounds(b)
+        if key in self._recipes:
+            col = derived.compute(self._recipes[key], k0, k1, lambda src: self.block(src, b))
+        elif key in self._where:
+            raw, present = self.raw_block(key, b, physical=True)
+            col = raw if present is None else np.where(present, raw, np.nan)
+        else:
+            raise KeyError(key)
+        self._blocks[(key, b)] = col
+        if len(self._blocks) > self.CACHED_BLOCKS:
+            self._blocks.popitem(last=False)
+        return col
+
+    def scaling(self, key: str) -> tuple[np.dtype, float, float] | None:
+        """(raw dtype, scale, offset) of a decoded column (physical = raw * scale + offset); None
+        for a computed one (:meth:`recipes`)."""
+        if key not in self._where:
+            return None
+        name, j = self._where[key]
+        rows = self.tables[name][1]
+        if hasattr(rows, "dtypes"):
+            return (rows.dtypes[j], *rows.scaling[j])
+        return np.dtype("<f8"), 1.0, 0.0
+
+    def complete(self, key: str) -> bool:
+        """Whether every sample of the column has its own frame, in order (a computed column: its
+        sources'); False for a held message's."""
+        if key in self._recipes:
+            return all(self.complete(s) for s in self._recipes[key]["of"])
+        return self._rows(self._where[key][0]).identity
+
+    def sequence(self) -> dict[str, dict[str, int]]:
+        """Per per-sample message with frames: its rows, and from its counters the samples skipped
+        between consecutive frames (lost, or never sent), the repeated and the reordered frames."""
+        out = {}
+        for name in PER_SAMPLE:
+            if name in self.tables and len(self.tables[name][1]):
+                r = self._rows(name)
+                out[name] = {"frames": len(self.tables[name][1]), "gaps": r.gaps, "repeats": r.repeats,
+                             "out_of_order": r.back}
+        return out
+
+    def recipes(self) -> dict[str, dict[str, Any]]:
+        """How each computed column (``t``, ``k``, the derived ones) is computed
+        (:func:`hil.results.derived.compute`)."""
+        return dict(self._recipes)
+
+    def raw_block(self, key: str, b: int, physical: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """(values, present) of a decoded column over block b: raw values (physical ones with
+        ``physical``), and which samples had a frame (None: all of them); an absent sample's value
+        is 0. A held message (``HIL_Ref``, ``BENCH_Aux``) holds its latest frame's value."""
+        name, j = self._where[key]
+        k0, k1 = self.bounds(b)
+        ix = self._rows(name)
+        if ix.identity:
+            return column_of(ix.rows, j, k0, k1, raw=not physical), None
+        dtype = np.float64 if physical else self.scaling(key)[0]
+        vals = np.zeros(k1 - k0, dtype)
+        present = np.zeros(k1 - k0, bool)
+        got = ix.select(b, k0, k1)
+        if name in HELD:
+            self._hold(ix, j, b, k0, got, vals, present, physical)
+        elif got is not None:
+            rows, idx = got
+            vals[idx - k0] = _gather(ix.rows, j, rows, raw=not physical)
+            present[idx - k0] = True
+        return vals, present
+
+    @staticmethod
+    def _hold(ix: RowIndex, j: int, b: int, k0: int, got: tuple[np.ndarray, np.ndarray] | None,
+              vals: np.ndarray, present: np.ndarray, physical: bool) -> None:
+        """Fill a held message's block: each sample the value of the latest frame at or before it."""
+        c = ix.carry(b)
+        if c is not None:
+            vals[:] = column_of(ix.rows, j, c, c + 1, raw=not physical)[0]
+            present[:] = True
+        if got is None:
+            return
+        rows, idx = got
+        order = np.argsort(idx, kind="stable")
+        rows, idx = rows[order], idx[order]
+        pos = np.searchsorted(idx, np.arange(k0, k0 + len(vals)), side="right") - 1
+        have = pos >= 0
+        v = _gather(ix.rows, j, rows, raw=not physical)
+        vals[have] = v[pos[have]]
+        present[have] = True
 
 
-def _column(rows: Any, j: int) -> np.ndarray:
-    return rows.column(j) if hasattr(rows, "column") else np.asarray(rows)[:, j]
+def _gather(rows: Any, j: int, which: np.ndarray, raw: bool) -> np.ndarray:
+    """Column j's values at the rows ``which`` (ascending or not), read as one span."""
+    if not len(which):
+        return column_of(rows, j, 0, 0, raw=raw)
+    lo, hi = int(which.min()), int(which.max()) + 1
+    return column_of(rows, j, lo, hi, raw=raw)[which - lo]
 
 
 def column_info(names: Iterable[str], dbc: str | Path | None = None) -> dict[str, ColumnInfo]:

@@ -28,7 +28,6 @@ import traceback
 from pathlib import Path
 
 import can
-import numpy as np
 
 from dbc import DBC_PATH
 from dbc.codec import RigCodec
@@ -224,10 +223,8 @@ class _InProcessRun:
         rec = RunRecord(
             tables=recorder.tables(), frame_ids=dict(recorder.frame_ids), samples=k, planned=self.plan.n,
             wall=wall, cpu=cpu, ended=ended, started=started,
-            turnarounds=np.frombuffer(target.turnarounds, dtype=float), overruns=target.overruns,
-            slots=app.telemetry_slots(),
-            estimator_ns={e.name: np.frombuffer(ts, dtype=float)
-                          for e, ts in zip(app.estimators, app.est_times, strict=True)},
+            turnarounds=target.turnarounds, overruns=target.overruns, slots=app.telemetry_slots(),
+            estimator_ns={e.name: ts for e, ts in zip(app.estimators, app.est_times, strict=True)},
             nodes={"bench": bench.stats(), "target": target.stats(), "recorder": recorder.stats()},
             bus={"interface": self.interface, "channel": self.channel, "process": "one"}, error=error)
         if self.wires is not None:

@@ -24,7 +24,7 @@ from dbc.codec import RigCodec
 from hil.errors import HilError
 from hil.experiment import Experiment
 from hil.results.rundir import RunRecord, RunResult, clear_outputs, reserve_run_json, write_results
-from hil.running.handoff import ROLES, read_results
+from hil.running.handoff import ROLES, read_results, read_sent
 from hil.running.loss import frame_accounting
 from hil.running.node import HEARTBEAT_TIMEOUT, RX_BUFFER, START_TIMEOUT
 from hil.running.plan import RunPlan
@@ -170,8 +170,7 @@ def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: s
     codec = RigCodec()
     res = read_results(out)
     bench, target, manager = res.bench, res.target, res.manager
-    tables = {name: (("timestamp", *codec[name].signal_names), a) for name, a in res.tables.items()
-              if name in codec.by_name}
+    tables = {name: (t.names, t) for name, t in res.tables.items() if name in codec.by_name}
     ta, est = res.turnarounds, res.estimator_ns
     plan = RunPlan.of(exp, codec, emulated=False)
     n = plan.n
@@ -179,6 +178,9 @@ def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: s
     if ended == "completed" and (any(c != 0 for c in codes.values()) or done < n or res.problems):
         ended = "fault"
     error = "; ".join(f"node results: {p}" for p in res.problems) or None
+    if manager.get("write_error"):          # the logger could not write the trace: that first
+        ended = "write_error"
+        error = "; ".join(x for x in (f"writing the trace: {manager['write_error']}", error) if x)
     rec = RunRecord(
         tables=tables, frame_ids={int(k): v for k, v in manager.get("frame_ids", {}).items()},
         samples=done, planned=n, wall=wall, ended=ended, started=started, turnarounds=ta,
@@ -187,9 +189,14 @@ def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: s
         bus={"interface": interface, "channel": channel, "process": "separate", "clock": clock},
         extra={"wall_clock": bench["wall_clock"]} if "wall_clock" in bench else {}, error=error)
     names = {c.frame_id: c.name for c in codec.by_name.values()}
-    acc = frame_accounting({r: d.get("frames_sent") if d else None for r, d in
-                            (("bench", bench), ("target", target), ("manager", manager))},
-                           rec.frame_ids, names, manager.get("kernel_drops"))
+    sent = {r: d.get("frames_sent") if d else None for r, d in (("bench", bench), ("target", target),
+                                                                  ("manager", manager))}
+    from_files = [r for r, d in sent.items() if d is None and read_sent(out, r) is not None]
+    for r in from_files:        # a node killed outright: the counts it left in its counts file
+        sent[r] = read_sent(out, r)
+    acc = frame_accounting(sent, rec.frame_ids, names, manager.get("kernel_drops"))
+    if from_files:
+        acc["counted_from_files"] = from_files
     rec.extra["trace_complete"] = acc["complete"]
     rec.extra["frame_loss"] = acc
     trace = out / f"trace{TRACE_FORMATS[trace_format]}"

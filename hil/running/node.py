@@ -38,7 +38,6 @@ import os
 import signal
 import sys
 import time
-from collections import Counter
 from pathlib import Path
 
 import can
@@ -56,7 +55,7 @@ LOCKSTEP_SILENCE = 120.0   # s, lockstep: how long a live peer may be silent bef
 START_TIMEOUT = 20.0       # s, peers must appear within this
 RX_BUFFER = 4 << 20        # bytes: the logger's socket receive buffer asked for (SocketCAN)
 MANAGER_BATCH = 256        # frames the manager's recorder writes at once (see node_manager)
-EXIT_DONE, EXIT_PEER_LOST, EXIT_STOPPED = 0, 3, 4
+EXIT_DONE, EXIT_PEER_LOST, EXIT_STOPPED, EXIT_WRITE_ERROR = 0, 3, 4, 5
 
 
 class _Stop:
@@ -109,16 +108,31 @@ class NodeProcess:
         self.codec = RigCodec()
         self.plan = RunPlan.of(self.exp, self.codec, emulated=False)
 
+    def ids_of(self, prefix: str) -> frozenset[int]:
+        """The frame IDs of the DBC messages whose names start with ``prefix`` (a node's: ``TGT_``,
+        ``BENCH_``, ``HIL_``), by which a peer's frames are told apart for its liveness."""
+        return frozenset(c.frame_id for n, c in self.codec.by_name.items() if n.startswith(prefix))
+
     def open_bus(self, own: bool = False) -> can.BusABC:
-        """The node's bus; every frame it sends is counted per ID (:attr:`sent`), which the run's
-        loss accounting compares with the trace."""
+        """The node's bus; every frame it sends is counted per ID, which the run's loss accounting
+        compares with the trace. The counts of the 11-bit IDs are in a file mapped in memory
+        (:func:`hil.running.handoff.sent_counts`), counted before the send (and taken back if it
+        raises): a node killed outright (SIGKILL) leaves the exact number of frames it handed to
+        its bus, so the frames it still held (a backlog for a slow receiver) are counted lost."""
         bus = can.Bus(interface=self.a.interface, channel=self.a.channel, fd=True, receive_own_messages=own)
-        self.sent: Counter = Counter()
-        send, sent = bus.send, self.sent
+        self._counts = handoff.SentCounts(self.dir, self.role)
+        counts, wide, send = self._counts.slots, self._counts.wide, bus.send
+        n = len(counts)
 
         def counted(msg: can.Message, timeout: float | None = None) -> None:
-            send(msg, timeout)
-            sent[msg.arbitration_id] += 1       # on the bus: the send did not raise
+            aid = msg.arbitration_id
+            into = counts if aid < n else wide
+            into[aid] += 1
+            try:
+                send(msg, timeout)
+            except BaseException:
+                into[aid] -= 1      # not on the bus
+                raise
 
         bus.send = counted      # type: ignore[method-assign]
         return bus
@@ -183,8 +197,8 @@ class NodeProcess:
         return _Stop.flag
 
     def write_stats(self, stats: dict) -> None:
-        if hasattr(self, "sent"):
-            stats["frames_sent"] = {str(k): v for k, v in sorted(self.sent.items())}
+        if hasattr(self, "_counts"):
+            stats["frames_sent"] = self._counts.as_dict()
         handoff.write_stats(self.dir, self.role, stats)
 
     def run(self) -> int:

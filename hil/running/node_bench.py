@@ -56,9 +56,8 @@ class BenchProcess(NodeProcess):
         self.bus = self.open_bus()
         self.node = nodes.bench_node(self.plan, self.bus, self.codec, pwm_timeout=pwm_timeout)
         self._hil_sts, self._tgt_sts = self.codec["HIL_Status"], self.codec["TGT_Status"]
-        by = self.codec.by_name
-        self._from_target = frozenset(c.frame_id for n, c in by.items() if n.startswith("TGT_"))
-        self._from_manager = frozenset(c.frame_id for n, c in by.items() if n.startswith("HIL_"))
+        self._from_target = self.ids_of("TGT_")
+        self._from_manager = self.ids_of("HIL_")
         self.horizon = -1               # the last sample the manager has scheduled
         self.seen_target = self.seen_manager = False
         self.jitter: list[float] = []

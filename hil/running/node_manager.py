@@ -15,12 +15,14 @@ import sys
 import time
 
 from dbc.protocol import BenchState, ManagerState
+from hil.errors import OutputError
 from hil.interfaces.rxqovfl import DropWatch, watch_drops
 from hil.running import handoff, nodes
 from hil.running.node import (
     EXIT_DONE,
     EXIT_PEER_LOST,
     EXIT_STOPPED,
+    EXIT_WRITE_ERROR,
     HEARTBEAT_TIMEOUT,
     LOOKAHEAD,
     MANAGER_BATCH,
@@ -60,7 +62,8 @@ class ManagerProcess(NodeProcess):
         # Small batches: while a batch is written nothing reads the socket, and a real bus's
         # socket queue holds a few hundred frames; the default 4096-frame batch overflowed it
         # (SocketCAN dropped ~100 frames at once in the vcan guest).
-        self.rec = TraceRecorder(self.bus, self.codec, trace, a.trace_format, a.channel, batch=MANAGER_BATCH)
+        self.rec = TraceRecorder(self.bus, self.codec, trace, a.trace_format, a.channel, batch=MANAGER_BATCH,
+                                 store_dir=self.dir / handoff.TABLES_DIR)
         self.man = nodes.manager(self.plan, self.bus, self.codec, auto_start=False)
         (self.dir / "node-manager.listening").touch()     # the others may send (--wait-logger)
         self.ticked = -1
@@ -112,6 +115,9 @@ class ManagerProcess(NodeProcess):
         try:
             code = self._loop()
             self._drain_final()             # what is still in flight (the last duties, telemetry, statuses)
+        except OutputError as exc:          # the trace cannot be written (a full disk): the run stops
+            print(f"node manager: {exc}", file=sys.stderr)
+            code = EXIT_WRITE_ERROR
         finally:
             self._finish(code, time.perf_counter() - t0)
         return code
@@ -120,7 +126,7 @@ class ManagerProcess(NodeProcess):
         meas, bsts = self.codec[self.plan.can.layout.meas], self.codec["BENCH_Status"]
         mask = (1 << meas.signal_bits(0)) - 1      # the measurement's Seq: 8 or 16 bits
         last_frame = last_hb = checked = t0 = time.monotonic()
-        from_bench = frozenset(c.frame_id for n, c in self.codec.by_name.items() if n.startswith("BENCH_"))
+        from_bench = self.ids_of("BENCH_")
         while True:
             if self.stopped:
                 return EXIT_STOPPED
@@ -211,7 +217,10 @@ class ManagerProcess(NodeProcess):
         self.man.finish(max(self.k_seen, 0), aborted=code != EXIT_DONE)
         self._drain_quiet(0.1, 1.0)     # its own last HIL_Status back (a real controller echoes at TX-complete)
         self.rec.close()
-        handoff.write_manager_tables(self.dir, {name: t.array() for name, (_, t) in self.rec.tables().items()})
+        try:
+            self.rec.store.keep()   # the decoded rows stay in the run directory for the supervisor
+        except OSError as exc:      # (the supervisor says the tables are missing)
+            print(f"node manager: keeping the decoded rows: {exc}", file=sys.stderr)
         stats = self.rec.stats()
         stats.update({"exit": code, "frame_ids": {str(k): v for k, v in self.rec.frame_ids.items()},
                       "wall_s": wall_s, "samples_seen": self.k_seen + 1, "lookahead": self.lookahead})

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
 from dbc.protocol import BenchState, TargetFault
 from hil.running import handoff, nodes
 from hil.running.node import (
@@ -45,7 +43,7 @@ class TargetProcess(NodeProcess):
             self.bus.shutdown()
             return EXIT_STOPPED if self.stopped else EXIT_PEER_LOST
         t0 = quiet = checked = time.monotonic()
-        from_bench = frozenset(c.frame_id for n, c in self.codec.by_name.items() if n.startswith("BENCH_"))
+        from_bench = self.ids_of("BENCH_")
         try:
             while True:
                 if self.stopped:
@@ -85,8 +83,7 @@ class TargetProcess(NodeProcess):
         node, app = self.node, self.node.app
         node.send_status(k=max(node.k, 0))
         handoff.write_target_arrays(
-            self.dir, np.frombuffer(node.turnarounds, dtype=float),
-            {e.name: np.frombuffer(ts, dtype=float) for e, ts in zip(app.estimators, app.est_times, strict=True)})
+            self.dir, node.turnarounds, {e.name: ts for e, ts in zip(app.estimators, app.est_times, strict=True)})
         stats = node.stats()
         stats.update({"exit": code, "overruns": node.overruns, "slots": list(app.telemetry_slots())})
         self.write_stats(stats)

@@ -20,7 +20,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from dbc.codec import FrameDecodeError, RigCodec
+from dbc.codec import FrameDecodeError, MessageCodec, RigCodec
 from hil.errors import OutputError
 from hil.traces.blf_batch import BatchBLFWriter
 from hil.traces.columns import ColumnStore, ColumnTable
@@ -72,6 +72,12 @@ def open_writer(path: Path, fmt: str, channel: str = "can0") -> can.io.generic.M
     raise ValueError(f"unknown trace format {fmt!r} (expected one of {', '.join(TRACE_FORMATS)})")
 
 
+def _spec(c: MessageCodec) -> tuple[tuple[str, ...], tuple[np.dtype, ...], tuple[tuple[float, float], ...]]:
+    """The store's columns of a message: the timestamp (float64), then each signal's raw value."""
+    dtypes, scaling = c.raw_spec()
+    return ("timestamp", *c.signal_names), (np.dtype("<f8"), *dtypes), ((1.0, 0.0), *scaling)
+
+
 class TraceRecorder:
     """Receives every frame of its bus, writes it to the trace and decodes it.
 
@@ -84,14 +90,18 @@ class TraceRecorder:
     """
 
     def __init__(self, bus: can.BusABC, codec: RigCodec, path: Path, fmt: str = "blf",
-                 channel: str = "can0", batch: int = 0) -> None:
+                 channel: str = "can0", batch: int = 0, store_dir: Path | None = None) -> None:
         self.bus = bus
         self.codec = codec
         self.path = Path(path)
         self.writer = open_writer(self.path, fmt, channel)
         self._batched = isinstance(self.writer, BatchBLFWriter)
         self.batch = batch or BATCH
-        self.store = ColumnStore({c.name: ("timestamp", *c.signal_names) for c in codec.by_name.values()})
+        # The decoded rows: in a private temporary directory, or in ``store_dir`` (made here) for
+        # another process to open (ColumnStore.keep / ColumnStore.open).
+        if store_dir is not None:
+            Path(store_dir).mkdir(parents=True, exist_ok=True)
+        self.store = ColumnStore({c.name: _spec(c) for c in codec.by_name.values()}, directory=store_dir)
         self._codecs = dict(codec.by_id)
         self.names = {c.frame_id: c.name for c in codec.by_name.values()}
         self.frame_sizes: Counter = Counter()   # (payload length, is_fd) -> count
@@ -194,25 +204,32 @@ class TraceRecorder:
             if c is None:
                 self.unknown += cnt
                 continue
-            g_ts = ts[sel]
-            g_data = [data[i] for i in sel.tolist()]
-            g_size = size[sel]
-            if c.compiled and g_size.min() == c.length == g_size.max():
-                cols = c.decode_columns(b"".join(g_data), cnt)
-            else:
-                rows, keep = [], []
-                for i, d in enumerate(g_data):
-                    try:
-                        rows.append(c.decode(d))
-                        keep.append(i)
-                    except FrameDecodeError:
-                        self.undecodable += 1
-                if not rows:
-                    continue
-                g_ts = g_ts[keep]
-                arr = np.asarray(rows, dtype=np.float64)
-                cols = [arr[:, j] for j in range(arr.shape[1])]
-            self.store.tables[c.name].append([g_ts, *cols])
+            got = self._decode(c, ts[sel], [data[i] for i in sel.tolist()], size[sel])
+            if got is not None:
+                self.store.tables[c.name].append(got)
+
+    def _decode(self, c: MessageCodec, g_ts: np.ndarray, g_data: list, g_size: np.ndarray) -> list | None:
+        """One message's frames of a batch as the store's columns (timestamps, then each signal's raw
+        value, or physical value for a layout that is not compiled); None if none decodes."""
+        if c.compiled:      # raw values; a longer (CAN FD padded) payload's first bytes, as decode() reads
+            if g_size.min() != c.length or g_size.max() != c.length:
+                ok = np.flatnonzero(g_size >= c.length)
+                self.undecodable += len(g_data) - len(ok)
+                if not len(ok):
+                    return None
+                g_ts, g_data = g_ts[ok], [bytes(g_data[i][:c.length]) for i in ok.tolist()]
+            return [g_ts, *c.decode_raw_columns(b"".join(g_data), len(g_data))]
+        rows, keep = [], []
+        for i, d in enumerate(g_data):
+            try:
+                rows.append(c.decode(d))
+                keep.append(i)
+            except FrameDecodeError:
+                self.undecodable += 1
+        if not rows:
+            return None
+        arr = np.asarray(rows, dtype=np.float64)
+        return [g_ts[keep], *(arr[:, j] for j in range(arr.shape[1]))]
 
     def stats(self) -> dict:
         out = {"frames": self.frames, "unknown": self.unknown, "undecodable": self.undecodable,

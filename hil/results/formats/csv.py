@@ -1,4 +1,5 @@
-"""CSV: a plain one-header-row CSV (9 significant digits), its units in a sidecar.
+"""CSV: a plain one-header-row CSV (9 significant digits) of the physical values, written a block
+of rows at a time, its units in a sidecar.
 
 The sidecar ``<stem>.units.json`` beside it holds
 ``{"file": ..., "columns": {name: {"unit", "comment"}}}``.
@@ -12,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.results.formats.view import TableView
 from hil.results.units import ColumnInfo
 
 SUFFIX = ".csv"
@@ -33,11 +35,13 @@ def write_sidecar(path: Path, name: str, info: Mapping[str, ColumnInfo]) -> None
 
 def write(path: Path, signals: Mapping[str, np.ndarray], info: Mapping[str, ColumnInfo],
           name: str | None = None) -> None:
-    """The CSV at ``path`` and its sidecar, which names the CSV ``name`` (``path``'s by default)."""
-    signals = dict(signals)
-    names = list(signals)
-    np.savetxt(path, np.column_stack([signals[n] for n in names]), delimiter=",",
-               header=",".join(names), comments="", fmt="%.9g")
+    """The CSV at ``path``, written a block of rows at a time, and its sidecar, which names the
+    CSV ``name`` (``path``'s by default)."""
+    v = TableView(signals)
+    with open(path, "w", encoding="utf-8", newline="") as f:
+        f.write(",".join(v.names) + "\n")
+        for b in range(v.n_blocks):
+            np.savetxt(f, np.column_stack([v.block(c, b) for c in v.names]), delimiter=",", fmt="%.9g")
     write_sidecar(sidecar_path(path), name or path.name, info)
 
 

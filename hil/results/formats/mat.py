@@ -1,4 +1,4 @@
-"""MATLAB .mat (version 5, uncompressed): a column vector per column.
+"""MATLAB .mat (version 5, compressed): a column vector per column, physical values.
 
 The structs ``units`` and ``descriptions`` beside the column variables hold one char field
 per column (``units.Tel_SpeedEst`` is ``'rad/s'``); the names are reserved for them.
@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from hil.errors import HilError
+from hil.results.formats.view import TableView
 from hil.results.units import ColumnInfo
 
 SUFFIX = ".mat"
@@ -34,11 +35,20 @@ def mat_structs(info: Mapping[str, ColumnInfo]) -> dict[str, dict[str, str]]:
 
 def write(path: Path, signals: Mapping[str, np.ndarray], info: Mapping[str, ColumnInfo],
           name: str | None = None) -> None:
-    """The columns and the two structs."""
-    from scipy.io import savemat
-    signals = dict(signals)
-    savemat(path, {**signals, **mat_structs(info)}, do_compression=False, oned_as="column",
-            long_field_names=True)
+    """The columns (physical float64, compressed) and the two structs, one variable at a time:
+    MAT 5 cannot append to a variable, so a column is whole in memory while it is written (8 bytes
+    a sample: 290 MB for an hour at 10 kHz; the other formats hold a block)."""
+    from scipy.io.matlab._mio5 import MatFile5Writer
+    v = TableView(signals)
+    structs = mat_structs(info)
+    with open(path, "wb") as f:
+        w = MatFile5Writer(f, do_compression=True, oned_as="column", long_field_names=True)
+        first = True
+        for c in v.names:
+            parts = list(v.blocks(c))
+            w.put_variables({c: np.concatenate(parts) if parts else np.empty(0)}, write_header=first)
+            first = False
+        w.put_variables(structs, write_header=first)
 
 
 def read(path: Path) -> dict[str, np.ndarray]:
