@@ -97,8 +97,9 @@ def test_blocks_equal_the_whole_column_algorithm(small_blocks, tmp_path, seed):
     assert np.isnan(sig["Tel_SpeedEst"]).sum() == 25 and np.isnan(sig["Adc_IaAdc"]).sum() == 40
     seq = sig.sequence()        # from the counters: the 40 lost frames, the repeats, the swaps
     assert seq["BENCH_Adc"] == {"frames": N - 40, "gaps": 40, "repeats": 0, "out_of_order": 0}
-    tel = seq["TGT_Telemetry"]
-    assert tel["frames"] == N - 25 + 3 + 1 and 1 <= tel["repeats"] <= 3 and 25 <= tel["out_of_order"] <= 30
+    tel = seq["TGT_Telemetry"]       # (the frame beyond the end is not in the table)
+    assert tel["frames"] == N - 25 + 3 + 1 and tel["gaps"] == 25 and tel["repeats"] == 3
+    assert 25 <= tel["out_of_order"] <= 30
     for fmt in formats.FORMATS:
         if fmt in ("parquet", "mf4") and not _has(fmt):
             continue

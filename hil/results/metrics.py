@@ -1,8 +1,8 @@
 """Headline metrics of a run (``metrics.json``), computed a block of samples at a time.
 
 The signal table is read block by block (:meth:`hil.results.signals.SignalTable.blocks`, or
-slices of a plain mapping's columns), in two passes: the first finds the samples where a
-reference changes, the second accumulates every statistic (mean and variance merged block by
+slices of a plain mapping's columns): a pass over the references finds the samples where one
+changes, the main pass accumulates every statistic (mean and variance merged block by
 block, Chan et al.'s pairwise update), so that the memory this takes does not grow with the run.
 """
 
@@ -185,15 +185,16 @@ def speed_tracking(sig: Mapping[str, np.ndarray], settle: float) -> dict:
 
 
 class _Summary:
-    """The second pass: every statistic of speed_tracking and estimation, block by block."""
+    """The main pass: every statistic of speed_tracking and estimation, block by block (then the
+    times of the transients' ends, from ``t``)."""
 
     def __init__(self, sig: Mapping[str, np.ndarray], settle: float, slots: tuple[str, ...],
                  windows: Mapping[str, Iterable[float]], band: float) -> None:
         self.sig, self.settle, self.slots, self.band = sig, settle, slots, band
         self.windows = {k: tuple(v) for k, v in windows.items()}
-        self.ix = change_indices(sig)                               # any reference
-        self.ch = change_times(sig)
-        self.tr = change_indices(sig, ("Ref_Speed",))[1:] if "Ref_Speed" in sig else np.empty(0, np.int64)
+        self.ch = change_times(sig)                                 # any reference
+        tracked = "Ref_Speed" in sig and "Tru_Speed" in sig
+        self.tr = change_indices(sig, ("Ref_Speed",))[1:] if tracked else np.empty(0, np.int64)
         self.err, self.segs, self.first = Stats(), [Stats() for _ in self.ch], {}
         self.steady = _Errors(slots)
         self.win = {k: _Errors(slots) for k in self.windows}
@@ -228,12 +229,18 @@ class _Summary:
                 self.first[j] = float(blk["Ref_Speed"][np.flatnonzero(m)[0]])
 
     def _transients(self, blk: Mapping[str, np.ndarray], k0: int, k1: int) -> None:
+        """The changes whose interval [a, next change) meets the block: only those (a ramp has a
+        change every ms; a block holds 65536 samples)."""
         ref = np.nan_to_num(blk["Ref_Speed"], nan=-1e9)
-        for a in self.tr.tolist():
+        near = self.tr[(self.tr >= k0) & (self.tr <= k1)]
+        for a in near.tolist():
             for i in (a - 1, a):
                 if k0 <= i < k1:
                     self.refs[i] = float(ref[i - k0])
-        for i, (a, b) in enumerate(zip(self.tr.tolist(), self.ends.tolist(), strict=True)):
+        first = max(0, int(np.searchsorted(self.tr, k0, side="right")) - 1)
+        last = int(np.searchsorted(self.tr, k1, side="left"))
+        for i in range(first, last):
+            a, b = int(self.tr[i]), int(self.ends[i])
             lo, hi = max(a, k0), min(b, k1)
             if lo >= hi:
                 continue

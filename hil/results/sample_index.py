@@ -11,6 +11,7 @@ sample j for every row (a complete message in order, the common case: nothing is
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, BinaryIO
 
@@ -31,9 +32,10 @@ class RowIndex:
     spans: dict[int, tuple[int, int]] = field(default_factory=dict)    # block -> rows [lo, hi)
     last: dict[int, tuple[int, int]] = field(default_factory=dict)     # block -> (k, row) of its latest sample
     file: BinaryIO | None = None     # int64 sample index of every row (when not identity)
-    gaps: int = 0                    # samples skipped between consecutive rows (their counters)
-    repeats: int = 0                 # rows whose sample is the previous row's
     back: int = 0                    # rows whose sample is before the previous row's (reordered)
+    valid: int = 0                   # rows that land in the table
+    first: int | None = None         # the earliest and the latest sample a row lands on
+    latest: int | None = None
 
     def idx(self, lo: int, hi: int) -> np.ndarray:
         """The sample index of rows [lo, hi)."""
@@ -86,7 +88,7 @@ def build_index(name: str, rows: Any, n: int, ref: tuple[np.ndarray, np.ndarray]
         if name in SEQ_MOD and ref is not None:
             idx = nearest_reference(idx, column_of(rows, 0, lo, hi), ref[0], ref[1], mod)
         identity = identity and bool(np.array_equal(idx, np.arange(lo, hi)))
-        _note_order(out, idx, last)
+        _note_order(out, idx, last, n)
         last = int(idx[-1])
         idx.astype(np.int64).tofile(f)
         _note_blocks(out, idx, lo, n)
@@ -98,15 +100,29 @@ def build_index(name: str, rows: Any, n: int, ref: tuple[np.ndarray, np.ndarray]
     return out
 
 
-def _note_order(out: RowIndex, idx: np.ndarray, last: int | None) -> None:
-    """Count the gaps, repeats and steps back between consecutive rows (from the previous piece's
-    last row on)."""
+def _note_order(out: RowIndex, idx: np.ndarray, last: int | None, n: int) -> None:
+    """Count the steps back between consecutive rows (from the previous piece's last row on), the
+    rows that land in the table, and the earliest and latest sample they land on."""
     d = np.diff(idx, prepend=idx[0] if last is None else last)
-    if last is None:
-        d = d[1:]
-    out.gaps += int(np.sum(d[d > 1] - 1))
-    out.repeats += int(np.count_nonzero(d == 0))
     out.back += int(np.count_nonzero(d < 0))
+    ok = idx[(idx >= 0) & (idx < n)]
+    if ok.size:
+        out.valid += int(ok.size)
+        lo, hi = int(ok.min()), int(ok.max())
+        out.first = lo if out.first is None else min(out.first, lo)
+        out.latest = hi if out.latest is None else max(out.latest, hi)
+
+
+def distinct(ix: RowIndex, bounds: Callable[[int], tuple[int, int]]) -> int:
+    """How many samples have at least one row."""
+    if ix.file is None:
+        return ix.valid
+    total = 0
+    for b in ix.spans:
+        got = ix.select(b, *bounds(b))
+        if got is not None:
+            total += int(np.unique(got[1]).size)
+    return total
 
 
 def _note_blocks(out: RowIndex, idx: np.ndarray, lo: int, n: int) -> None:

@@ -27,7 +27,7 @@ from dbc.seq import SEQ_MOD
 from hil.errors import HilError
 from hil.results import derived, units
 from hil.results.formats import FORMATS, read_with, sidecars
-from hil.results.sample_index import BLOCK, RowIndex, build_index, column_of
+from hil.results.sample_index import BLOCK, RowIndex, build_index, column_of, distinct
 from hil.results.units import ColumnInfo
 
 PER_SAMPLE = ("BENCH_Meas", "BENCH_Adc", "BENCH_Truth", "TGT_Pwm", "TGT_Telemetry")
@@ -195,19 +195,23 @@ class SignalTable(Mapping):
 
     def complete(self, key: str) -> bool:
         """Whether every sample of the column has its own frame, in order (a computed column: its
-        sources'); False for a held message's."""
+        sources'); a held message's only if it has a frame every sample."""
         if key in self._recipes:
             return all(self.complete(s) for s in self._recipes[key]["of"])
         return self._rows(self._where[key][0]).identity
 
     def sequence(self) -> dict[str, dict[str, int]]:
-        """Per per-sample message with frames: its rows, and from its counters the samples skipped
-        between consecutive frames (lost, or never sent), the repeated and the reordered frames."""
+        """Per per-sample message with frames: its rows; from its counters the samples between its
+        first and its last frame that no frame gave (lost, or never sent: ``gaps``), the frames of a
+        sample already given (``repeats``) and the frames that came after a later sample's
+        (``out_of_order``)."""
         out = {}
         for name in PER_SAMPLE:
             if name in self.tables and len(self.tables[name][1]):
                 r = self._rows(name)
-                out[name] = {"frames": len(self.tables[name][1]), "gaps": r.gaps, "repeats": r.repeats,
+                have = distinct(r, self.bounds)
+                span = 0 if r.first is None else r.latest - r.first + 1
+                out[name] = {"frames": len(self.tables[name][1]), "gaps": span - have, "repeats": r.valid - have,
                              "out_of_order": r.back}
         return out
 

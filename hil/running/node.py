@@ -116,9 +116,11 @@ class NodeProcess:
     def open_bus(self, own: bool = False) -> can.BusABC:
         """The node's bus; every frame it sends is counted per ID, which the run's loss accounting
         compares with the trace. The counts of the 11-bit IDs are in a file mapped in memory
-        (:func:`hil.running.handoff.sent_counts`), counted before the send (and taken back if it
-        raises): a node killed outright (SIGKILL) leaves the exact number of frames it handed to
-        its bus, so the frames it still held (a backlog for a slow receiver) are counted lost."""
+        (:class:`hil.running.handoff.SentCounts`), counted before the send (and taken back if it
+        raises): a node killed outright (SIGKILL) leaves the number of frames it handed to its bus,
+        so the frames it still held (a backlog for a slow receiver) are counted lost; at most one
+        more (a kill between the count and the send), and none of an ID of 2048 or more (the rig's
+        IDs are all 11-bit)."""
         bus = can.Bus(interface=self.a.interface, channel=self.a.channel, fd=True, receive_own_messages=own)
         self._counts = handoff.SentCounts(self.dir, self.role)
         counts, wide, send = self._counts.slots, self._counts.wide, bus.send

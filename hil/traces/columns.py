@@ -9,14 +9,13 @@ rather than 8; timestamps and the signals of messages the fast codec does not la
 float64 with scale 1. :meth:`ColumnTable.column` gives the physical value
 ``raw * scale + offset`` computed as :meth:`dbc.codec.MessageCodec.decode_columns` does, so the
 values are those of a float64 decode, bit for bit; :meth:`ColumnTable.raw` the raw values.
-Both read any range of rows. The directory goes when the store is garbage-collected or
+Both read any range of rows (a column is a file of its own). The directory goes when the store is garbage-collected or
 closed, or stays where :meth:`ColumnStore.keep` puts it (the cross-process handoff), and
 :meth:`ColumnStore.open` reads it back from its manifest.
 """
 
 from __future__ import annotations
 
-import bisect
 import json
 import shutil
 import tempfile
@@ -35,7 +34,8 @@ class ColumnTable:
     """The rows of one message: ``len()`` rows; ``column(j, start, stop)`` the j-th column's
     physical values, ``raw(j, start, stop)`` its raw ones, ``scaling[j]`` its (scale, offset),
     ``dtypes[j]`` its raw dtype; ``array()`` all of them as a (rows, columns) float64 array
-    (for small tables and tests)."""
+    (for small tables and tests). One file per column (``<path>.<j>``), row r at byte
+    r * itemsize: a range of rows is one read, and nothing is kept per batch."""
 
     def __init__(self, names: tuple[str, ...], path: Path, dtypes: Sequence[np.dtype] | None = None,
                  scaling: Sequence[tuple[float, float]] | None = None) -> None:
@@ -43,13 +43,12 @@ class ColumnTable:
         self.path = path
         self.dtypes = tuple(np.dtype(d) for d in dtypes) if dtypes is not None else (F8,) * len(names)
         self.scaling = tuple(scaling) if scaling is not None else ((1.0, 0.0),) * len(names)
-        self._pos = np.cumsum([0] + [d.itemsize for d in self.dtypes]).tolist()   # byte offsets in a row
         self.rows = 0
-        self._blocks: list[tuple[int, int]] = []     # (file offset, rows) of each batch
-        self._starts: list[int] = []                 # first row of each batch
-        self._size = 0
-        self._fh: BinaryIO | None = None
+        self._fh: list[BinaryIO] | None = None
         self.store: ColumnStore | None = None        # keeps the directory alive while read
+
+    def file(self, j: int) -> Path:
+        return self.path.with_name(f"{self.path.name}.{j}")
 
     def append(self, cols: Sequence[np.ndarray]) -> None:
         """Append rows given as one array per column (all of the same length), each cast to
@@ -57,20 +56,24 @@ class ColumnTable:
         n = len(cols[0])
         if not n:
             return
-        if self._fh is None:        # (the first append starts the file afresh: closed by close())
-            self._fh = open(self.path, "ab" if self.rows else "wb")
-        for c, dt in zip(cols, self.dtypes, strict=True):
-            self._fh.write(np.ascontiguousarray(c, dtype=dt).tobytes())
-        self._blocks.append((self._size, n))
-        self._starts.append(self.rows)
-        self._size += self._pos[-1] * n
+        if self._fh is None:        # (the first append starts the files afresh: closed by close())
+            self._fh = [open(self.file(j), "ab" if self.rows else "wb") for j in range(len(self.names))]
+        for f, c, dt in zip(self._fh, cols, self.dtypes, strict=True):
+            f.write(np.ascontiguousarray(c, dtype=dt).tobytes())
         self.rows += n
 
     def close(self) -> None:
-        """Close the file for appending (reading works before and after)."""
+        """Close the files for appending (reading works before and after)."""
         if self._fh is not None:
-            self._fh.close()
-            self._fh = None
+            fh, self._fh = self._fh, None
+            error = None
+            for f in fh:        # every file closed, the first error raised after
+                try:
+                    f.close()
+                except OSError as exc:
+                    error = error or exc
+            if error is not None:
+                raise error
 
     def __len__(self) -> int:
         return self.rows
@@ -88,17 +91,12 @@ class ColumnTable:
         if start >= stop:
             return out
         if self._fh is not None:
-            self._fh.flush()
-        size = dt.itemsize
-        with open(self.path, "rb") as f:
-            b = bisect.bisect_right(self._starts, start) - 1
-            while b < len(self._blocks) and self._starts[b] < stop:
-                offset, n = self._blocks[b]
-                r0 = self._starts[b]
-                lo, hi = max(start, r0), min(stop, r0 + n)
-                f.seek(offset + self._pos[j] * n + size * (lo - r0))
-                f.readinto(memoryview(out[lo - start:hi - start]).cast("B"))
-                b += 1
+            self._fh[j].flush()
+        with open(self.file(j), "rb") as f:
+            f.seek(dt.itemsize * start)
+            got = f.readinto(memoryview(out).cast("B"))
+        if got != out.nbytes:
+            raise OSError(f"{self.file(j)}: {got} of {out.nbytes} bytes read (the file is short)")
         return out
 
     def column(self, j: int, start: int = 0, stop: int | None = None) -> np.ndarray:
@@ -119,19 +117,20 @@ class ColumnTable:
 
     def manifest(self) -> dict:
         return {"names": list(self.names), "file": self.path.name, "dtypes": [d.str for d in self.dtypes],
-                "scaling": [list(s) for s in self.scaling], "blocks": self._blocks}
+                "scaling": [list(s) for s in self.scaling], "rows": self.rows}
 
     @classmethod
     def from_manifest(cls, d: Mapping, directory: Path) -> ColumnTable:
-        t = cls(tuple(d["names"]), directory / d["file"], [np.dtype(x) for x in d["dtypes"]],
-                [tuple(s) for s in d["scaling"]])
-        for offset, n in d["blocks"]:
-            t._blocks.append((int(offset), int(n)))
-            t._starts.append(t.rows)
-            t.rows += int(n)
-        t._size = t._pos[-1] * t.rows
-        if t.rows and (not t.path.is_file() or t.path.stat().st_size < t._size):
-            raise ValueError(f"{t.path.name}: shorter than its {t.rows} rows")
+        """The table a manifest entry describes; rows that a file lacks (its writer stopped by a
+        full disk) are cut from every column (the table keeps the rows all its columns have)."""
+        t = cls(tuple(d["names"]), directory / str(d["file"]), [np.dtype(x) for x in d["dtypes"]],
+                [(float(a), float(b)) for a, b in d["scaling"]])
+        if len(t.dtypes) != len(t.names) or len(t.scaling) != len(t.names):
+            raise ValueError(f"{d['file']}: {len(t.names)} columns, {len(t.dtypes)} dtypes, {len(t.scaling)} scalings")
+        t.rows = int(d["rows"])
+        for j, dt in enumerate(t.dtypes):
+            have = t.file(j).stat().st_size // dt.itemsize if t.rows else 0
+            t.rows = min(t.rows, have)
         return t
 
 
@@ -152,9 +151,16 @@ class ColumnStore:
         self._cleanup = weakref.finalize(self, shutil.rmtree, self.dir, ignore_errors=True)
 
     def close_files(self) -> None:
-        """End of the run: no more appends (the tables stay readable)."""
+        """End of the run: no more appends (the tables stay readable); every table's files closed,
+        the first error raised after."""
+        error = None
         for t in self.tables.values():
-            t.close()
+            try:
+                t.close()
+            except OSError as exc:
+                error = error or exc
+        if error is not None:
+            raise error
 
     def close(self) -> None:
         """Delete the files (the tables cannot be read after this)."""
@@ -165,10 +171,10 @@ class ColumnStore:
         """Close for appending, write the manifest and keep the directory after this store goes
         (for another process to :meth:`open`); its path."""
         self.close_files()
-        self._cleanup.detach()
         tmp = self.dir / (MANIFEST + ".tmp")
         tmp.write_text(json.dumps({n: t.manifest() for n, t in self.tables.items()}))
         tmp.replace(self.dir / MANIFEST)
+        self._cleanup.detach()          # (only once the manifest is there: else the files go)
         return self.dir
 
     @classmethod
@@ -176,14 +182,20 @@ class ColumnStore:
         """The store kept in ``directory`` (deleted with the store when ``remove``); a missing
         or bad manifest, or a file shorter than it says, raises OSError or ValueError."""
         directory = Path(directory)
-        d = json.loads((directory / MANIFEST).read_text())
         self = cls.__new__(cls)
         self.dir = directory
         self.tables = {}
-        for name, m in d.items():
-            self.tables[name] = ColumnTable.from_manifest(m, directory)
-            self.tables[name].store = self
+        # first: a directory whose manifest is bad goes too (with remove)
         self._cleanup = weakref.finalize(self, shutil.rmtree, directory, ignore_errors=True)
         if not remove:
             self._cleanup.detach()
+        d = json.loads((directory / MANIFEST).read_text())
+        if not isinstance(d, dict) or not all(isinstance(m, dict) for m in d.values()):
+            raise ValueError(f"{directory / MANIFEST}: not a manifest of tables")
+        for name, m in d.items():
+            try:
+                self.tables[name] = ColumnTable.from_manifest(m, directory)
+            except (KeyError, TypeError) as exc:
+                raise ValueError(f"{directory / MANIFEST}: table {name}: bad entry ({exc})") from None
+            self.tables[name].store = self
         return self

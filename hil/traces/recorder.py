@@ -9,6 +9,7 @@ trace). Frame counts by payload length feed the bus-load metrics.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
 from collections import Counter
@@ -70,6 +71,16 @@ def open_writer(path: Path, fmt: str, channel: str = "can0") -> can.io.generic.M
     if fmt == "log":
         return can.CanutilsLogWriter(path, channel=channel)
     raise ValueError(f"unknown trace format {fmt!r} (expected one of {', '.join(TRACE_FORMATS)})")
+
+
+def _discard(writer: can.io.generic.MessageWriter) -> None:
+    """Close a writer's file whose last write failed (a full disk): what it still buffers is lost
+    (the frames were counted as not written), and the file is closed now rather than by the
+    garbage collector, which would report the same error again."""
+    f = getattr(writer, "file", None)
+    if f is not None and not f.closed:
+        with contextlib.suppress(OSError):
+            f.close()
 
 
 def _spec(c: MessageCodec) -> tuple[tuple[str, ...], tuple[np.dtype, ...], tuple[tuple[float, float], ...]]:
@@ -249,9 +260,12 @@ class TraceRecorder:
             finally:
                 self.closed = True
                 try:
-                    self.writer.stop()
-                    self.store.close_files()
+                    try:
+                        self.writer.stop()
+                    finally:
+                        self.store.close_files()
                 except OSError as exc:
+                    _discard(self.writer)
                     if self.write_error is None:
                         self.write_error = f"{exc.filename or self.path}: {exc.strerror or exc}"
                         raise OutputError(f"closing the trace: {self.write_error}") from None

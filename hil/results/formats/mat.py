@@ -1,4 +1,4 @@
-"""MATLAB .mat (version 5, compressed): a column vector per column, physical values.
+"""MATLAB .mat (version 5, uncompressed): a column vector per column, physical values.
 
 The structs ``units`` and ``descriptions`` beside the column variables hold one char field
 per column (``units.Tel_SpeedEst`` is ``'rad/s'``); the names are reserved for them.
@@ -35,18 +35,22 @@ def mat_structs(info: Mapping[str, ColumnInfo]) -> dict[str, dict[str, str]]:
 
 def write(path: Path, signals: Mapping[str, np.ndarray], info: Mapping[str, ColumnInfo],
           name: str | None = None) -> None:
-    """The columns (physical float64, compressed) and the two structs, one variable at a time:
-    MAT 5 cannot append to a variable, so a column is whole in memory while it is written (8 bytes
-    a sample: 290 MB for an hour at 10 kHz; the other formats hold a block)."""
+    """The columns (physical float64) and the two structs, one variable at a time: MAT 5 cannot
+    append to a variable, so a column is whole in memory while it is written, with the copy scipy
+    makes of it (16 bytes a sample: 580 MB for an hour at 10 kHz; the other formats hold a block)."""
     from scipy.io.matlab._mio5 import MatFile5Writer
     v = TableView(signals)
     structs = mat_structs(info)
     with open(path, "wb") as f:
-        w = MatFile5Writer(f, do_compression=True, oned_as="column", long_field_names=True)
+        w = MatFile5Writer(f, do_compression=False, oned_as="column", long_field_names=True)
         first = True
         for c in v.names:
-            parts = list(v.blocks(c))
-            w.put_variables({c: np.concatenate(parts) if parts else np.empty(0)}, write_header=first)
+            col = np.empty(v.n)
+            for b in range(v.n_blocks):
+                k0, k1 = v.bounds(b)
+                col[k0:k1] = v.block(c, b)
+            w.put_variables({c: col}, write_header=first)
+            del col
             first = False
         w.put_variables(structs, write_header=first)
 

@@ -42,7 +42,7 @@ def write(path: Path, signals: Mapping[str, np.ndarray], info: Mapping[str, Colu
     v = TableView(signals)
     cols = [c for c in v.names if c != "t"]
     mdf = MDF(version="4.10")
-    for b in range(v.n_blocks):
+    for b in range(max(1, v.n_blocks)):     # (an empty table: one empty group)
         t = np.asarray(v.block("t", b), dtype=float)
         parts = [_part(v, c, b) for c in cols]
         if b == 0:

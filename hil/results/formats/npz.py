@@ -83,15 +83,16 @@ def write(path: Path, signals: Mapping[str, np.ndarray], info: Mapping[str, Colu
                 computed[col] = {**recipe, "unit": ci.unit, "comment": ci.comment}
                 continue
             dtype, scale, offset = v.scaling(col)
-            bits: list[np.ndarray] = []
+            bits: list[np.ndarray] | None = None if v.complete(col) else []   # n/8 bytes, where some lack
 
-            def parts(col: str = col, bits: list = bits) -> Iterable[np.ndarray]:
+            def parts(col: str = col, bits: list | None = bits) -> Iterable[np.ndarray]:
                 for b in range(v.n_blocks):
                     raw, present = v.raw(col, b)
-                    bits.append(np.packbits(np.ones(len(raw), bool) if present is None else present))
+                    if bits is not None:
+                        bits.append(np.packbits(np.ones(len(raw), bool) if present is None else present))
                     yield raw
             _member(zf, col, dtype, v.n, parts(), zip_comment(ci, {"scale": scale, "offset": offset}))
-            if not v.complete(col):
+            if bits is not None:
                 packed = np.concatenate(bits) if bits else np.empty(0, np.uint8)
                 _member(zf, col + PRESENT, np.dtype("u1"), len(packed), [packed],
                         json.dumps({"present_of": col, "n": v.n}).encode())
