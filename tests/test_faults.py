@@ -489,3 +489,20 @@ def test_bench_reset_takes_only_one():
     d["schedule"] = d["schedule"] + [{"t": 0.2, "param": {"bench.reset": 2}}]
     with pytest.raises(ExperimentError, match=r"bench\.reset"):
         Experiment.from_dict(d, "x")
+
+
+def test_a_corrupt_frame_its_receiver_does_not_hear_is_not_expected_as_a_crc_error():
+    """A corrupted measurement sent while the target is off the bus never reaches it: it is a
+    missing sample (the bus-off window), not a CRC error (the 10-minute soak had one such)."""
+    from hil.running.faults import detection_check
+    ev = [{"kind": "corrupt", "frame": "BENCH_Adc", "sample": s, "seq": s & 0xFF} for s in (100, 205)]
+    report = {"events": ev, "samples": 1000, "T_s": 1e-4, "meas": "BENCH_Adc",
+              "specs": [{"kind": "bus_off", "node": "target", "t": 0.02, "duration": 0.001}],   # [200, 210)
+              "detected": {"target_meas_missing": 11, "bench_pwm_missing": 11,
+                           "target_rx": {"BENCH_Adc": {"crc_errors": 1, "repeated": 0}},
+                           "bench_rx": {"TGT_Pwm": {"crc_errors": 0, "repeated": 0}}}}
+    rows = detection_check(report)["rows"]
+    assert rows["CRC errors (target)"] == {"injected": 1, "detected": 1}
+    assert rows["measurements missing (target)"] == {"injected": 11, "detected": 11}
+    report["specs"][0]["node"] = "bench"        # the bench off: the target still hears both
+    assert detection_check(report)["rows"]["CRC errors (target)"]["injected"] == 2

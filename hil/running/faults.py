@@ -218,7 +218,8 @@ def detection_check(report: dict[str, Any]) -> dict[str, Any]:
     """Every injected fault against what the receivers detected, from a run's ``faults``
     section (metrics.json): the hot-path frames made unavailable at their sample (dropped,
     corrupted, delayed, reordered, sent during a bus-off) against the missing samples the
-    receivers counted; corrupt frames against CRC errors; duplicates against repeats.
+    receivers counted; corrupt frames against CRC errors; duplicates against repeats (those
+    that come while their receiver is off the bus excepted: it does not hear them).
 
     A measurement that does not come also means no duties for that sample, so the bench's
     expected misses are the union of both. A late frame that is still the newest when the next
@@ -237,14 +238,22 @@ def detection_check(report: dict[str, Any]) -> dict[str, Any]:
                 for e in ev if e["frame"] == frame and e["kind"] in kinds}
     meas_lost = seqs(meas, LOSSY)
     T_s = report["T_s"]
+    off: dict[str, list[tuple[int, int]]] = {"bench": [], "target": []}
     for f in report["specs"]:     # a node off the bus hears no measurement either
         if f["kind"] == "bus_off":
             k0 = round(f["t"] / T_s)
-            meas_lost.update(range(k0, min(n, k0 + max(1, round(f["duration"] / T_s)))))
+            k1 = k0 + max(1, round(f["duration"] / T_s))
+            meas_lost.update(range(k0, min(n, k1)))
+            off.setdefault(f.get("node", ""), []).append((k0, k1))
     pwm_lost = seqs("TGT_Pwm", LOSSY) | meas_lost
     pwm_lost.discard(n - 1)
     det = report["detected"]
-    count = {(k, f): sum(1 for e in ev if e["kind"] == k and e["frame"] == f)
+    # A corrupt or repeated frame that comes while its receiver is off the bus is not heard: not counted.
+    receiver = {meas: "target", "TGT_Pwm": "bench"}
+
+    def heard(e: dict[str, Any]) -> bool:
+        return not any(k0 <= e["sample"] < k1 for k0, k1 in off.get(receiver[e["frame"]], ()))
+    count = {(k, f): sum(1 for e in ev if e["kind"] == k and e["frame"] == f and heard(e))
              for k, f in (("corrupt", meas), ("corrupt", "TGT_Pwm"),
                           ("duplicate", meas), ("duplicate", "TGT_Pwm"))}
     rows = {
