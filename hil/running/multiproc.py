@@ -191,9 +191,11 @@ def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: s
     names = {c.frame_id: c.name for c in codec.by_name.values()}
     sent = {r: d.get("frames_sent") if d else None for r, d in (("bench", bench), ("target", target),
                                                                   ("manager", manager))}
-    from_files = [r for r, d in sent.items() if d is None and read_sent(out, r) is not None]
-    for r in from_files:        # a node killed outright: the counts it left in its counts file
+    from_files = []
+    for r in [r for r, d in sent.items() if d is None]:    # a node killed outright: its counts file
         sent[r] = read_sent(out, r)
+        if sent[r] is not None:
+            from_files.append(r)
     acc = frame_accounting(sent, rec.frame_ids, names, manager.get("kernel_drops"))
     if from_files:
         acc["counted_from_files"] = from_files

@@ -20,7 +20,7 @@ import json
 import shutil
 import tempfile
 import weakref
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import BinaryIO
 
@@ -28,6 +28,18 @@ import numpy as np
 
 F8 = np.dtype("<f8")
 MANIFEST = "manifest.json"
+
+
+def _close_each(closers: Iterable[Callable[[], None]]) -> None:
+    """Call every closer; the first OSError is raised after all have run."""
+    error = None
+    for close in closers:
+        try:
+            close()
+        except OSError as exc:
+            error = error or exc
+    if error is not None:
+        raise error
 
 
 class ColumnTable:
@@ -66,14 +78,7 @@ class ColumnTable:
         """Close the files for appending (reading works before and after)."""
         if self._fh is not None:
             fh, self._fh = self._fh, None
-            error = None
-            for f in fh:        # every file closed, the first error raised after
-                try:
-                    f.close()
-                except OSError as exc:
-                    error = error or exc
-            if error is not None:
-                raise error
+            _close_each(f.close for f in fh)
 
     def __len__(self) -> int:
         return self.rows
@@ -153,14 +158,7 @@ class ColumnStore:
     def close_files(self) -> None:
         """End of the run: no more appends (the tables stay readable); every table's files closed,
         the first error raised after."""
-        error = None
-        for t in self.tables.values():
-            try:
-                t.close()
-            except OSError as exc:
-                error = error or exc
-        if error is not None:
-            raise error
+        _close_each(t.close for t in self.tables.values())
 
     def close(self) -> None:
         """Delete the files (the tables cannot be read after this)."""
