@@ -195,6 +195,8 @@ class TargetApplication:
             nominal = getattr(self.cfg.model, name[4:])
             if not 1e-3 * nominal <= value <= 1e3 * nominal:
                 return False     # refused: the estimator's model would not be integrable
+            if not all(getattr(e, "takes_models", True) for e in self.estimators):
+                return False     # refused: a plug-in without set_model cannot take it
             for e in self.estimators:
                 e.set_model(replace(e.model, **{name[4:]: value}))
         elif name == "ctrl.speed_kp":

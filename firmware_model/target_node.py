@@ -101,6 +101,7 @@ class TargetNode(BusNode):
                 "trips": [{"sample": k, "t": k * self.T_s, "fault": f} for k, f in app.trips],
                 "estimator_divergences": {e.name: n for e, n in zip(app.estimators, app.divergences,
                                                                        strict=True)},
+                "plugins": {e.name: e.report() for e in app.estimators if hasattr(e, "report")},
                 "rx": self.rx_stats()}
 
     def tick(self, k: int) -> None:

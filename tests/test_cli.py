@@ -73,8 +73,11 @@ def test_list():
     shown, _, prof = r.stdout.partition("\nrealism profiles")
     listed = {line.split()[0] for line in shown.splitlines() if line and not line[0].isspace()}
     assert listed == set(presets()) >= {"eckf_sensored_step", "hgo_sensored_step"}
+    prof, _, est = prof.partition("\nestimators")
     named = {line.split()[0] for line in prof.splitlines()[1:] if line and not line[0].isspace()}
     assert named == {"ds1103_realistic", "ds1104_realistic"}
+    builtin = {line.split()[0] for line in est.splitlines()[1:] if "built-in:" in line}
+    assert builtin == {"eckf", "ekf5", "hgo", "adaptive", "current_model"}
     assert re.search(r"^eckf_sensored_step\s+DS1103\s+alonge2014\s+3\.0 s$", r.stdout, re.M)
     assert re.search(r"^hgo_sensored_step\s+DS1104\s+wang2016\s+3\.5 s$", r.stdout, re.M)
 

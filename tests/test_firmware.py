@@ -662,5 +662,5 @@ def test_feedback_must_be_a_running_estimator():
     app = make_app(estimators=("current_model",), feedback="current_model")
     assert app.fb is app.estimators[0]
     assert app.telemetry_slots() == ("current_model",)
-    with pytest.raises(KeyError, match="current_model"):     # unknown estimator name
+    with pytest.raises(ValueError, match=r"unknown estimator 'nonexistent'; known: .*current_model"):
         make_app(estimators=("nonexistent",))

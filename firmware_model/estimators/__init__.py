@@ -1,36 +1,31 @@
-"""Estimator plug-ins, chosen by name.
+"""Estimators, chosen by name: the built-in ones and plug-ins (:mod:`~firmware_model.estimators.registry`).
 
-``ESTIMATORS`` maps a name to a factory ``(model, T_s, **options) -> Estimator``. Later
-estimators (the ECKF, the 5th-order EKF, the high-gain observer, the adaptive observer)
-register here; any of them can be the target's feedback source.
+``make_estimator(name, model, T_s, **options)`` builds the estimator a name selects: a
+built-in (``ESTIMATORS``: the ECKF, the 5th-order EKF, the high-gain observer, the adaptive
+observer, the current model), an installed plug-in of the entry-point group ``hil.estimators``,
+or ``"package.module:Factory"``. Plug-ins are wrapped in
+:class:`~firmware_model.estimators.plugin.PluginEstimator`; any of them can be the target's
+feedback source. docs/plugins.md has the protocol and an example package.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from firmware_model.estimators.adaptive import AdaptiveObserver
 from firmware_model.estimators.base import Estimator, EstimatorFactory
-from firmware_model.estimators.current_model import CurrentModelObserver
-from firmware_model.estimators.eckf import ECKF
-from firmware_model.estimators.ekf5 import EKF5
-from firmware_model.estimators.hgo import HighGainObserver
+from firmware_model.estimators.plugin import PluginEstimator
+from firmware_model.estimators.registry import BUILT_IN, GROUP, EstimatorLoadError, available, resolve, source_of
 from firmware_model.machine_model import MotorModel
 
-ESTIMATORS: dict[str, EstimatorFactory] = {
-    "current_model": CurrentModelObserver,
-    "eckf": ECKF,
-    "ekf5": EKF5,
-    "hgo": HighGainObserver,
-    "adaptive": AdaptiveObserver,
-}
+ESTIMATORS: dict[str, EstimatorFactory] = BUILT_IN      # the built-in ones (plug-ins: available())
 
 
 def make_estimator(name: str, model: MotorModel, T_s: float, **options: Any) -> Estimator:
-    try:
-        factory = ESTIMATORS[name]
-    except KeyError:
-        raise KeyError(f"unknown estimator {name!r}; known: {', '.join(sorted(ESTIMATORS))}") from None
+    """The estimator ``name`` selects, built with its options (ValueError naming it if it
+    cannot be loaded or built)."""
+    factory, src = resolve(name)
+    if src.kind != "built-in":
+        return PluginEstimator(name, factory, model, T_s, options, str(src))
     try:
         return factory(model, T_s, **options)
     except TypeError as exc:   # unknown or mistyped option
@@ -40,4 +35,5 @@ def make_estimator(name: str, model: MotorModel, T_s: float, **options: Any) -> 
         raise ValueError(msg if msg.startswith(f"{name}:") else f"estimator {name!r}: {msg}") from None
 
 
-__all__ = ["ESTIMATORS", "Estimator", "EstimatorFactory", "make_estimator"]
+__all__ = ["ESTIMATORS", "GROUP", "Estimator", "EstimatorFactory", "EstimatorLoadError", "PluginEstimator",
+           "available", "make_estimator", "resolve", "source_of"]

@@ -1,6 +1,9 @@
 """``hil``: run experiments, list presets, decode traces.
 
     hil run EXPERIMENT [--out DIR] [--trace-format blf|asc|log] [--seed N] [--duration S]
+    hil rig EXPERIMENT --bus SPEC [--clock lockstep|wall]     (the three nodes as processes)
+    hil bench EXPERIMENT --bus SPEC                           (no virtual target: bring your own)
+    hil target EXPERIMENT --bus SPEC                          (only the virtual target)
     hil list
     hil budget EXPERIMENT [--layout NAME] [--logging channel|decimated]
     hil decode TRACE [--dbc FILE] [--limit N] [--id NAME]
@@ -17,7 +20,7 @@ import argparse
 import sys
 
 from dbc.codec import DbcError
-from hil.cli import budget, decode, list_, plot, replay, report, rig, run, vcan
+from hil.cli import budget, decode, list_, plot, replay, report, rig, run, target, vcan
 from hil.errors import HilError
 
 
@@ -32,7 +35,8 @@ def _parser() -> argparse.ArgumentParser:
     """The parser of every command; each sets ``func``, the function that runs it."""
     p = _Parser(prog="hil", description="HIL rig emulator for speed-sensorless induction-motor drives over CAN")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
-    for add in (run.add_parser, rig.add_parser, report.add_parser, report.add_compare_parser, plot.add_parser,
+    for add in (run.add_parser, rig.add_parser, rig.add_bench_parser, target.add_parser, report.add_parser,
+                report.add_compare_parser, plot.add_parser,
                 replay.add_parser, vcan.add_parser, list_.add_parser, decode.add_parser, budget.add_parser):
         add(sub)
     return p
@@ -53,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hil: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        if a.cmd in ("run", "rig"):
+        if a.cmd in ("run", "rig", "bench"):
             print("hil: interrupted; the trace and run.json hold every frame sent so far", file=sys.stderr)
         else:
             print("hil: interrupted", file=sys.stderr)

@@ -1,4 +1,5 @@
-"""``hil list``: the shipped experiment presets and realism profiles (``list_``: not the builtin)."""
+"""``hil list``: the shipped experiment presets, realism profiles and the estimators that can run
+(built-in and installed plug-ins; ``list_``: not the builtin)."""
 
 from __future__ import annotations
 
@@ -8,13 +9,15 @@ from typing import Any
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     """Register ``hil list``."""
-    ls = sub.add_parser("list", help="list the shipped experiment presets and realism profiles")
+    ls = sub.add_parser("list", help="list the experiment presets, realism profiles and estimators "
+                                     "(with installed plug-ins)")
     ls.set_defaults(func=cmd_list)
     return ls
 
 
 def cmd_list(a: argparse.Namespace) -> int:
-    """Print each preset (board, motor, duration, description), then each realism profile."""
+    """Print each preset (board, motor, duration, description), each realism profile, then each
+    estimator with where it comes from."""
     import tomllib
 
     from experiments import presets
@@ -31,4 +34,8 @@ def cmd_list(a: argparse.Namespace) -> int:
         with open(path, "rb") as f:
             desc = " ".join(str(tomllib.load(f).get("description", "")).split())
         print(f"{name}\n    {desc}")
+    from firmware_model.estimators import GROUP, available
+    print(f"\nestimators ([target] estimators = [...]; plug-ins: entry-point group {GROUP!r}, docs/plugins.md):")
+    for src in available():
+        print(f"{src.name:28s} {src.kind}: {src.origin}")
     return 0

@@ -1,4 +1,5 @@
-"""``hil rig``: an experiment with the nodes as separate processes on a named bus."""
+"""``hil rig``: an experiment with the nodes as separate processes on a named bus; ``hil bench``:
+the same without the virtual target (your own target answers on the bus, docs/protocol.md)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,19 @@ from hil.errors import HilError, OutputError
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     """Register ``hil rig``."""
-    g = sub.add_parser("rig", help="run an experiment with the nodes as separate processes on a named bus")
+    return _add(sub, "rig", "run an experiment with the nodes as separate processes on a named bus",
+                ("manager", "target", "bench"))
+
+
+def add_bench_parser(sub: Any) -> argparse.ArgumentParser:
+    """Register ``hil bench``."""
+    return _add(sub, "bench", "run the bench, the experiment's schedule and the logger on a named bus, "
+                "for a target that is not the rig's (docs/protocol.md)", ("manager", "bench"))
+
+
+def _add(sub: Any, name: str, help_: str, roles: tuple[str, ...]) -> argparse.ArgumentParser:
+    g = sub.add_parser(name, help=help_)
+    g.set_defaults(roles=roles)
     g.add_argument("experiment", help="experiment TOML file or preset name")
     g.add_argument("--bus", required=True, help="INTERFACE:CHANNEL, e.g. socketcan:vcan0, hil_uds:rig")
     add_run_options(g, "--out")
@@ -46,9 +59,12 @@ def cmd_rig(a: argparse.Namespace) -> int:
     if a.seed is not None:
         exp = exp.with_changes(seed=a.seed)
     if exp.is_sweep:
-        raise HilError(f"{exp.source}: a sweep runs with hil run, not hil rig")
+        raise HilError(f"{exp.source}: a sweep runs with hil run, not hil {a.cmd}")
     out = check_run_args(a, exp)       # run_rig checks that the bus opens before it writes anything
-    res = run_rig(exp, out, a.bus, clock=a.clock, trace_format=a.trace_format,
+    if "target" not in a.roles:
+        print(f"hil bench: {exp.name} on {a.bus} ({a.clock}): waiting for a target's TGT_Status heartbeat "
+              f"(docs/protocol.md)", file=sys.stderr, flush=True)
+    res = run_rig(exp, out, a.bus, clock=a.clock, trace_format=a.trace_format, roles=a.roles,
                   signals_format=a.signals_format, figures=not a.no_figures, overrun=a.overrun,
                   max_overruns=a.max_overruns, log=lambda s: print(s, file=sys.stderr),
                   **({"rx_buffer": a.rx_buffer} if a.rx_buffer else {}))

@@ -78,6 +78,8 @@ def _print_summary(name: str, m: dict[str, Any]) -> None:
               f"period(s) after their sample; {nodes.get('pwm_deferred', 0)} of {m['samples']} came after their "
               f"PWM update")
     sys.stdout.flush()
-    for w in bus["warnings"]:
+    from hil.results.report import plugin_warnings
+    for w in bus["warnings"] + plugin_warnings(m):
         print(f"  warning: {w}", file=sys.stderr)
     sys.stderr.flush()
+

@@ -107,7 +107,7 @@ class Experiment:
     def _check_names(self) -> None:
         """The checks across keys: known motor set and estimators, a running feedback source,
         metric windows within the experiment, options for running estimators only."""
-        from firmware_model.estimators import ESTIMATORS
+        from firmware_model.estimators import EstimatorLoadError, resolve
         from host.motor_params import MOTOR_SETS
 
         src, cfg = self.source, self.config
@@ -116,9 +116,13 @@ class Experiment:
                                   f"(expected one of: {', '.join(MOTOR_SETS)})")
         t = cfg["target"]
         for name in t["estimators"]:
-            if name not in ESTIMATORS:
-                raise ExperimentError(f"{src}: [target] estimators: unknown estimator {name!r} "
-                                      f"(known: {', '.join(sorted(ESTIMATORS))})")
+            try:
+                resolve(name)       # a plug-in is imported here: its errors before any run starts
+            except EstimatorLoadError as exc:
+                raise ExperimentError(f"{src}: [target] estimators: {exc}") from None
+        if len(set(t["estimators"])) != len(t["estimators"]):
+            raise ExperimentError(f"{src}: [target] estimators: an estimator is listed twice "
+                                  f"({', '.join(t['estimators'])})")
         if t["feedback"] != "encoder" and t["feedback"] not in t["estimators"]:
             running = ", ".join(t["estimators"]) or "none"
             raise ExperimentError(f"{src}: [target] feedback: {t['feedback']!r} must be 'encoder' "

@@ -29,6 +29,18 @@ text-align:right}th{background:#f3f3f3}td.l,th.l{text-align:left}img{max-width:1
 pre{background:#f7f7f7;padding:.8em;overflow:auto;font-size:.8em}.warn{color:#a40}"""
 
 
+def plugin_warnings(m: dict[str, Any]) -> list[str]:
+    """A line per plug-in estimator that failed in the run (raised, or gave a non-finite estimate)."""
+    tgt = m.get("nodes", {}).get("target", {})
+    out = []
+    for name, r in (tgt.get("plugins") or {}).items():
+        if r.get("errors"):
+            f = r.get("first_error") or {}
+            out.append(f"estimator {name!r} ({r.get('source')}) failed in {r['errors']} samples, first at sample "
+                       f"{f.get('sample')}: {f.get('error')}")
+    return out
+
+
 def _load(run_dir: Path, name: str) -> dict[str, Any]:
     try:
         d = json.loads((run_dir / name).read_text())
@@ -133,7 +145,7 @@ def _run_sections(run_dir: Path, run: dict, m: dict) -> list[str]:
         ["hot-path bus load, busiest channel", bus.get("hot_path_load_worst_case")],
     ], "metrics"))
     parts.append(_bus_section(m))
-    for w in bus.get("warnings", []):
+    for w in bus.get("warnings", []) + plugin_warnings(m):
         parts.append(f'<p class="warn">{html.escape(w)}</p>')
     rows = _estimation_rows(m.get("estimation", {}))
     if rows:
@@ -147,6 +159,13 @@ def _run_sections(run_dir: Path, run: dict, m: dict) -> list[str]:
                      f"{_fmt(m['estimation'].get('transient_band'))} rad/s (s)</h2>" + _table(
                          ["step at (s)", "from", "to", *names],
                          [[t["t"], t["from"], t["to"], *(t.get(n) for n in names)] for t in tr], "metrics"))
+    plugins = m.get("nodes", {}).get("target", {}).get("plugins") or {}
+    if plugins:
+        parts.append("<h2>Plug-in estimators</h2>" + _table(
+            ["estimator", "source", "failed samples", "first failure"],
+            [[n, r.get("source"), r.get("errors"),
+              "" if not r.get("first_error") else f"sample {r['first_error']['sample']}: {r['first_error']['error']}"]
+             for n, r in plugins.items()], "metrics"))
     est = tt.get("estimators", {})
     if est:
         parts.append("<h2>Estimator step time inside the task (us)</h2>" + _table(

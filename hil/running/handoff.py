@@ -125,11 +125,12 @@ def _problem(path: Path, exc: BaseException) -> str:
     return f"{path.name} is corrupt ({type(exc).__name__}: {exc})"
 
 
-def read_results(run_dir: Path) -> NodeResults:
-    """Every node's result files; each one missing or corrupt is named in ``problems``."""
+def read_results(run_dir: Path, roles: tuple[str, ...] = ROLES) -> NodeResults:
+    """The result files of the nodes ``roles`` (without "target": a target not the rig's, whose
+    task times are not known); each one missing or corrupt is named in ``problems``."""
     run_dir = Path(run_dir)
     r = NodeResults()
-    for role in ROLES:
+    for role in roles:
         p = stats_path(run_dir, role)
         try:
             d = json.loads(p.read_text())
@@ -141,11 +142,13 @@ def read_results(run_dir: Path) -> NodeResults:
             setattr(r, role, d)
         except (OSError, ValueError) as exc:
             r.problems.append(_problem(p, exc))
-    _read_arrays(run_dir, r)
+    _read_arrays(run_dir, r, "target" in roles)
     return r
 
 
-def _read_arrays(run_dir: Path, r: NodeResults) -> None:
+def _read_arrays(run_dir: Path, r: NodeResults, target: bool = True) -> None:
+    if not target:
+        return _read_tables(run_dir, r)
     p = run_dir / TURNAROUND
     try:
         r.turnarounds = TimingHistogram.from_array(np.load(p))     # ValueError: not a histogram
@@ -157,6 +160,10 @@ def _read_arrays(run_dir: Path, r: NodeResults) -> None:
             r.estimator_ns = {n: TimingHistogram.from_array(z[n]) for n in z.files}
     except _CORRUPT as exc:
         r.problems.append(_problem(p, exc))
+    _read_tables(run_dir, r)
+
+
+def _read_tables(run_dir: Path, r: NodeResults) -> None:
     p = run_dir / TABLES_DIR
     try:        # opened where the manager left them, removed with the tables once read
         r.tables = ColumnStore.open(p).tables

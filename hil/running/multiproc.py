@@ -76,7 +76,9 @@ def _pdeathsig() -> None:   # pragma: no cover - runs in the child
 def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "lockstep",
             trace_format: str = "blf", signals_format: str = "npz", figures: bool = False,
             overrun: str = "queue", max_overruns: int = 100, rx_buffer: int = RX_BUFFER,
-            log=print) -> RunResult:
+            log=print, roles: tuple[str, ...] = ROLES) -> RunResult:
+    """Run ``exp`` with the nodes ``roles`` as processes on ``bus`` into ``out_dir`` (all three:
+    ``hil rig``; manager and bench: ``hil bench``, the target being somebody else's)."""
     interface, channel = parse_bus(bus)
     if clock not in ("lockstep", "wall"):
         raise HilError(f"--clock {clock!r}: expected lockstep or wall")
@@ -94,7 +96,7 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
     started, wall0 = time.time(), time.perf_counter()
     ended = "completed"
     try:
-        for role in ROLES:
+        for role in roles:
             procs[role] = subprocess.Popen([sys.executable, "-m", "hil.running.node", role, *args],
                                            preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None)
             time.sleep(0.05)
@@ -127,7 +129,7 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
     wall = time.perf_counter() - wall0
     codes = {r: p.returncode for r, p in procs.items()}
     res = _assemble(out, exp, interface, channel, clock, trace_format, signals_format, figures,
-                    codes, ended, started, wall)
+                    codes, ended, started, wall, roles)
     if ended == "interrupted":
         raise KeyboardInterrupt
     return res
@@ -166,9 +168,9 @@ def _terminate(procs: dict[str, subprocess.Popen]) -> None:
 
 def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: str, trace_format: str,
               signals_format: str, figures: bool, codes: dict[str, int | None], ended: str,
-              started: float, wall: float) -> RunResult:
+              started: float, wall: float, roles: tuple[str, ...] = ROLES) -> RunResult:
     codec = RigCodec()
-    res = read_results(out)
+    res = read_results(out, roles)
     bench, target, manager = res.bench, res.target, res.manager
     tables = {name: (t.names, t) for name, t in res.tables.items() if name in codec.by_name}
     ta, est = res.turnarounds, res.estimator_ns
@@ -190,7 +192,7 @@ def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: s
         extra={"wall_clock": bench["wall_clock"]} if "wall_clock" in bench else {}, error=error)
     names = {c.frame_id: c.name for c in codec.by_name.values()}
     sent = {r: d.get("frames_sent") if d else None for r, d in (("bench", bench), ("target", target),
-                                                                  ("manager", manager))}
+                                                                  ("manager", manager)) if r in roles}
     from_files = []
     for r in [r for r, d in sent.items() if d is None]:    # a node killed outright: its counts file
         sent[r] = read_sent(out, r)
@@ -199,6 +201,10 @@ def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: s
     acc = frame_accounting(sent, rec.frame_ids, names, manager.get("kernel_drops"))
     if from_files:
         acc["counted_from_files"] = from_files
+    rec.extra["target"] = "virtual" if "target" in roles else "external"
+    if "target" not in roles:
+        acc["external_target"] = ("the target is not the rig's: its frames are counted in not_from_the_rig, "
+                                  "and whether the trace lost any of them cannot be known")
     rec.extra["trace_complete"] = acc["complete"]
     rec.extra["frame_loss"] = acc
     trace = out / f"trace{TRACE_FORMATS[trace_format]}"

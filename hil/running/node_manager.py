@@ -96,7 +96,8 @@ class ManagerProcess(NodeProcess):
                 code = EXIT_STOPPED if self.stopped else EXIT_PEER_LOST
                 self.rec.close()
                 self.bus.shutdown()
-                self.write_stats({"exit": code, "frames": self.rec.frames, "frame_ids": {}})
+                self.write_stats({"exit": code, "frames": self.rec.frames,
+                                  "frame_ids": {str(k): v for k, v in self.rec.frame_ids.items()}})
                 return code
             msg = self.bus.recv(0.05)
             if msg is not None:

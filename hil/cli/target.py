@@ -1,0 +1,66 @@
+"""``hil target``: only the virtual target (the DS1103/DS1104-style board) on a named bus, for a
+bench that is not the rig's, or for ``hil bench`` started apart (docs/protocol.md)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from hil.cli.options import add_run_options, check_out_dir
+from hil.errors import HilError
+
+
+def add_parser(sub: Any) -> argparse.ArgumentParser:
+    """Register ``hil target``."""
+    g = sub.add_parser("target", help="run only the virtual target of an experiment on a named bus")
+    g.add_argument("experiment", help="experiment TOML file or preset name")
+    g.add_argument("--bus", required=True, help="INTERFACE:CHANNEL, e.g. socketcan:vcan0, hil_uds:rig")
+    g.add_argument("--out", type=Path, default=None,
+                   help="directory for the target's results (default runs/NAME-target)")
+    g.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep",
+                   help="the bench's clock: lockstep (it waits for the duties) or wall; sets the target's "
+                        "timeouts (docs/protocol.md)")
+    add_run_options(g, "--seed", "--duration")
+    g.set_defaults(func=cmd_target)
+    return g
+
+
+def cmd_target(a: argparse.Namespace) -> int:
+    """Run the target until the bench says DONE (0), goes away (3) or Ctrl-C / SIGTERM (4)."""
+    from hil import load_experiment
+    from hil.running import node
+    from hil.running.multiproc import check_bus_opens, parse_bus
+    from hil.running.node_target import TargetProcess
+    from hil.running.plan import RunPlan
+    interface, channel = parse_bus(a.bus)
+    exp = load_experiment(a.experiment)
+    if a.duration is not None:
+        exp = exp.truncated(a.duration)
+    if a.seed is not None:
+        exp = exp.with_changes(seed=a.seed)
+    if exp.is_sweep:
+        raise HilError(f"{exp.source}: a sweep runs with hil run, not hil target")
+    RunPlan.of(exp, emulated=False)         # a configuration the target refuses: an error now
+    check_bus_opens(a.bus, interface, channel)
+    out = check_out_dir(a.out or Path("runs") / f"{exp.name}-target", "--out" if a.out else "output directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
+    except OSError as exc:
+        raise HilError(f"cannot prepare the output directory {out}: {exc}") from None
+    ns = argparse.Namespace(dir=str(out), interface=interface, channel=channel, clock=a.clock, wait_logger=False)
+    signal.signal(signal.SIGTERM, node._Stop.on_signal)
+    signal.signal(signal.SIGINT, node._Stop.on_signal)
+    print(f"hil target: {exp.name} ({exp.board}) on {a.bus} ({a.clock}): waiting for the bench", file=sys.stderr,
+          flush=True)
+    code = TargetProcess(ns).run()
+    stats = json.loads((out / "node-target.json").read_text()) if (out / "node-target.json").exists() else {}
+    said = {node.EXIT_DONE: "the bench said DONE", node.EXIT_PEER_LOST: "the bench went away",
+            node.EXIT_STOPPED: "stopped"}.get(code, f"exit {code}")
+    print(f"hil target: {said}: {stats.get('samples', 0)} samples, state {stats.get('state')}, fault "
+          f"{stats.get('fault')}; results in {out}")
+    return code

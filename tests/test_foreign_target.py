@@ -1,0 +1,92 @@
+"""Bring your own target (issue 16): ``hil bench`` with a target that is not the rig's, written only
+with python-can and cantools (examples/foreign-target/vf_target.py, an open-loop V/f drive), in
+both clock modes; and ``hil bench`` + ``hil target`` as two commands."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import pytest
+
+from hil.results.signals import read_signals
+
+ROOT = Path(__file__).resolve().parents[1]
+VF = ROOT / "examples" / "foreign-target" / "vf_target.py"
+F_HZ, P = 10.0, 2          # the V/f's final frequency, the wang2016 motor's pole pairs
+W_SYNC = 2 * math.pi * F_HZ / P
+
+
+def _hil(*args: str) -> list[str]:
+    return [sys.executable, "-m", "hil", *args]
+
+
+def _bench_and(target_cmd: list[str], tmp: Path, bus: str, clock: str, duration: float = 1.2) -> tuple:
+    out = tmp / f"bench-{clock}"
+    bench = subprocess.Popen(_hil("bench", "hgo_sensored_step", "--bus", bus, "--clock", clock, "--duration",
+                                  str(duration), "--out", str(out), "--no-figures", "--no-report"),
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    target = subprocess.run(target_cmd, capture_output=True, text=True, timeout=300)
+    b_out, b_err = bench.communicate(timeout=300)
+    return bench.returncode, b_out + b_err, target, out
+
+
+def _vf(bus: str) -> list[str]:
+    """The foreign target's command: no project import, only the DBC file and the bus name."""
+    return [sys.executable, str(VF), "--bus", bus, "--dbc", str(ROOT / "dbc" / "rig.dbc"), "--fs", "4000",
+            "--f", str(F_HZ), "--ramp", "0.5"]
+
+
+def test_the_foreign_target_imports_nothing_of_the_rig():
+    src = VF.read_text()
+    imports = {line.split()[1].split(".")[0] for line in src.splitlines() if line.startswith(("import ", "from "))}
+    assert imports <= {"__future__", "argparse", "math", "sys", "time", "can", "cantools"}
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "wall"])
+def test_a_foreign_v_f_target_drives_the_bench(tmp_path, clock):
+    """The motor follows the V/f's frequency: at the end (0.7 s after the ramp) within 3 % below
+    the synchronous speed 2 pi 10 / 2 = 31.4 rad/s (no load: a slip of a few tenths of a rad/s,
+    measured 31.23), and never above it; in lockstep every sample had its duties in time."""
+    bus = f"hil_uds:f{uuid.uuid4().hex[:8]}"
+    rc, said, target, out = _bench_and(_vf(bus), tmp_path, bus, clock)
+    assert rc == 0, said
+    assert target.returncode == 0, target.stderr
+    assert "vf_target: 4800 duty frames" in target.stdout
+    sig = read_signals(out / "signals.npz")
+    w = sig["Tru_Speed"]
+    assert len(w) == 4800
+    assert 0.97 * W_SYNC < w[-400:].mean() < W_SYNC
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["target"] == "external" and "external_target" in m["frame_loss"]
+    assert m["frame_loss"]["not_from_the_rig"]["TGT_Pwm"] == 4800
+    if clock == "lockstep":
+        assert m["nodes"]["bench"].get("pwm_missing", 0) == 0
+
+
+def test_hil_bench_and_hil_target_as_two_commands_equal_hil_rig(tmp_path):
+    """The rig's own target started apart (``hil target``) against ``hil bench``: the same drive as
+    ``hil rig`` (lockstep is deterministic: the same true speed, sample for sample)."""
+    bus = f"hil_uds:g{uuid.uuid4().hex[:8]}"
+    tgt = _hil("target", "hgo_sensored_step", "--bus", bus, "--duration", "0.4", "--out", str(tmp_path / "tgt"))
+    rc, said, target, out = _bench_and(tgt, tmp_path, bus, "lockstep", duration=0.4)
+    assert rc == 0 and target.returncode == 0, said + target.stderr
+    assert "the bench said DONE: 1600 samples" in target.stdout
+    rig = subprocess.run(_hil("rig", "hgo_sensored_step", "--bus", f"hil_uds:h{uuid.uuid4().hex[:8]}", "--duration",
+                              "0.4", "--out", str(tmp_path / "rig"), "--no-figures", "--no-report"),
+                         capture_output=True, text=True, timeout=300)
+    assert rig.returncode == 0, rig.stderr
+    a, b = read_signals(out / "signals.npz"), read_signals(tmp_path / "rig" / "signals.npz")
+    assert (a["Tru_Speed"] == b["Tru_Speed"]).all() and (a["Pwm_DutyA"] == b["Pwm_DutyA"]).all()
+
+
+@pytest.mark.vcan
+def test_a_foreign_target_on_socketcan(tmp_path):
+    rc, said, target, out = _bench_and(_vf("socketcan:vcan0"), tmp_path, "socketcan:vcan0", "lockstep")
+    assert rc == 0 and target.returncode == 0, said + target.stderr
+    w = read_signals(out / "signals.npz")["Tru_Speed"]
+    assert 0.97 * W_SYNC < w[-400:].mean() < W_SYNC
