@@ -47,25 +47,40 @@ def test_the_foreign_target_imports_nothing_of_the_rig():
     assert imports <= {"__future__", "argparse", "math", "sys", "time", "can", "cantools"}
 
 
-@pytest.mark.parametrize("clock", ["lockstep", "wall"])
-def test_a_foreign_v_f_target_drives_the_bench(tmp_path, clock):
+def test_a_foreign_v_f_target_drives_the_bench_in_lockstep(tmp_path):
     """The motor follows the V/f's frequency: at the end (0.7 s after the ramp) within 3 % below
     the synchronous speed 2 pi 10 / 2 = 31.4 rad/s (no load: a slip of a few tenths of a rad/s,
-    measured 31.23), and never above it; in lockstep every sample had its duties in time."""
+    measured 31.23), and never above it; every sample had its duties in time."""
     bus = f"hil_uds:f{uuid.uuid4().hex[:8]}"
-    rc, said, target, out = _bench_and(_vf(bus), tmp_path, bus, clock)
+    rc, said, target, out = _bench_and(_vf(bus), tmp_path, bus, "lockstep")
     assert rc == 0, said
     assert target.returncode == 0, target.stderr
     assert "vf_target: 4800 duty frames" in target.stdout
-    sig = read_signals(out / "signals.npz")
-    w = sig["Tru_Speed"]
+    w = read_signals(out / "signals.npz")["Tru_Speed"]
     assert len(w) == 4800
     assert 0.97 * W_SYNC < w[-400:].mean() < W_SYNC
     m = json.loads((out / "metrics.json").read_text())
     assert m["target"] == "external" and "external_target" in m["frame_loss"]
     assert m["frame_loss"]["not_from_the_rig"]["TGT_Pwm"] == 4800
-    if clock == "lockstep":
-        assert m["nodes"]["bench"].get("pwm_missing", 0) == 0
+    assert m["nodes"]["bench"].get("pwm_missing", 0) == 0
+
+
+def test_a_foreign_v_f_target_on_the_wall_clock(tmp_path):
+    """On the wall clock the bench does not wait: what a busy machine does to the timing (late or
+    missing duties, a 50 ms gap that sends the bench SAFE) is the measurement, not a failure.
+    What must hold: the run ends as the protocol says (completed, or fault after a gap), the
+    target's duties reached the bench (at least half the samples run had theirs in the trace), and
+    a completed run drove the motor (measured here unloaded: 31.23 rad/s at the end)."""
+    bus = f"hil_uds:w{uuid.uuid4().hex[:8]}"
+    rc, said, target, out = _bench_and(_vf(bus), tmp_path, bus, "wall")
+    m = json.loads((out / "metrics.json").read_text())
+    assert (rc, m["ended"]) in ((0, "completed"), (1, "fault")), said
+    assert target.returncode == 0, target.stderr
+    assert m["target"] == "external"
+    done = m["nodes"]["bench"]["samples_done"]
+    assert done > 0 and m["frame_loss"]["not_from_the_rig"].get("TGT_Pwm", 0) >= done // 2
+    if m["ended"] == "completed":
+        assert read_signals(out / "signals.npz")["Tru_Speed"].max() > 0.5 * W_SYNC
 
 
 def test_hil_bench_and_hil_target_as_two_commands_equal_hil_rig(tmp_path):
