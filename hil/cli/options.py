@@ -148,3 +148,17 @@ def write_report_unless(a: argparse.Namespace, out: Path) -> None:
     if not a.no_report:
         from hil.results.report import write_report
         write_report(out, draw_missing=not a.no_figures)
+
+
+def load_single_run(a: argparse.Namespace) -> Any:
+    """The experiment of ``a.experiment`` with ``--duration`` and ``--seed`` applied; a sweep is
+    refused (it runs with hil run, not ``hil {a.cmd}``)."""
+    from hil import load_experiment
+    exp = load_experiment(a.experiment)
+    if a.duration is not None:
+        exp = exp.truncated(a.duration)
+    if a.seed is not None:
+        exp = exp.with_changes(seed=a.seed)
+    if exp.is_sweep:
+        raise HilError(f"{exp.source}: a sweep runs with hil run, not hil {a.cmd}")
+    return exp

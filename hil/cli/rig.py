@@ -7,8 +7,15 @@ import argparse
 import sys
 from typing import Any
 
-from hil.cli.options import _nonneg_int, _socket_bytes, add_run_options, check_run_args, write_report_unless
-from hil.errors import HilError, OutputError
+from hil.cli.options import (
+    _nonneg_int,
+    _socket_bytes,
+    add_run_options,
+    check_run_args,
+    load_single_run,
+    write_report_unless,
+)
+from hil.errors import OutputError
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
@@ -49,17 +56,10 @@ def _add(sub: Any, name: str, help_: str, roles: tuple[str, ...]) -> argparse.Ar
 def cmd_rig(a: argparse.Namespace) -> int:
     """Run the rig, write the report, print a summary; 1 if the run did not complete or its trace
     lost frames (unless ``--allow-loss``)."""
-    from hil import load_experiment
     from hil.running.loss import loss_line
     from hil.running.multiproc import parse_bus, run_rig
     parse_bus(a.bus)
-    exp = load_experiment(a.experiment)
-    if a.duration is not None:
-        exp = exp.truncated(a.duration)
-    if a.seed is not None:
-        exp = exp.with_changes(seed=a.seed)
-    if exp.is_sweep:
-        raise HilError(f"{exp.source}: a sweep runs with hil run, not hil {a.cmd}")
+    exp = load_single_run(a)
     out = check_run_args(a, exp)       # run_rig checks that the bus opens before it writes anything
     if "target" not in a.roles:
         print(f"hil bench: {exp.name} on {a.bus} ({a.clock}): waiting for a target's TGT_Status heartbeat "

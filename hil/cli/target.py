@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from hil.cli.options import add_run_options, check_out_dir
+from hil.cli.options import add_run_options, check_out_dir, load_single_run
 from hil.errors import HilError
 
 
@@ -31,19 +31,12 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
 def cmd_target(a: argparse.Namespace) -> int:
     """Run the target until the bench says DONE (0), goes away (3) or Ctrl-C / SIGTERM (4)."""
-    from hil import load_experiment
     from hil.running import node
     from hil.running.multiproc import check_bus_opens, parse_bus
     from hil.running.node_target import TargetProcess
     from hil.running.plan import RunPlan
     interface, channel = parse_bus(a.bus)
-    exp = load_experiment(a.experiment)
-    if a.duration is not None:
-        exp = exp.truncated(a.duration)
-    if a.seed is not None:
-        exp = exp.with_changes(seed=a.seed)
-    if exp.is_sweep:
-        raise HilError(f"{exp.source}: a sweep runs with hil run, not hil target")
+    exp = load_single_run(a)
     RunPlan.of(exp, emulated=False)         # a configuration the target refuses: an error now
     check_bus_opens(a.bus, interface, channel)
     out = check_out_dir(a.out or Path("runs") / f"{exp.name}-target", "--out" if a.out else "output directory")
