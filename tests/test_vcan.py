@@ -196,3 +196,26 @@ def test_a_tiny_logger_buffer_gives_a_loud_exact_loss_report(tmp_path):
     # the kernel's counter is read from the frames that arrive after a drop: all but the last
     assert 0 < loss["kernel_drops"] <= loss["lost_total"]
     assert m["nodes"]["recorder"]["logger_socket"]["rcvbuf"] <= 4096
+
+
+def test_wall_clock_rig_on_vcan0_with_kernel_filters(tmp_path):
+    """The wall-clock rig on SocketCAN: the bench, the schedule and the logger in one process, the
+    target's socket with kernel receive filters (CAN_RAW_FILTER): every frame the nodes sent is
+    in the trace and candump saw them; the target was sent no ground truth it could read."""
+    from hil import load_experiment
+    from hil.running.multiproc import run_rig
+    exp = load_experiment("hgo_sensored_step").truncated(0.5).with_changes(can={"wire_time": False})
+    r = run_rig(exp, tmp_path, "socketcan:vcan0", clock="wall", log=lambda *a: None)
+    m = r.metrics
+    assert m["realtime"]["processes"] == {"bench+manager": ["bench", "manager"], "target": ["target"]}
+    assert m["frame_loss"]["complete"] is True and m["frame_loss"]["lost_total"] == 0, m["frame_loss"]
+    assert m["frame_loss"]["kernel_drops"] == 0
+    assert sum(m["wall_clock"]["lateness_histogram"]["counts"]) == m["samples"] > 0
+    # only the messages the target reads reached its socket (no BENCH_Truth, one every sample)
+    from hil.traces.readers import read_frames
+    codec = RigCodec()
+    reads = {codec[n].frame_id for n in ("BENCH_Adc", "BENCH_Aux", "BENCH_Meas", "BENCH_Status", "HIL_Status",
+                                          "HIL_Ref", "HIL_Param")}
+    ids = [f.arbitration_id for f in read_frames(r.trace)]
+    got = m["nodes"]["target"]["frames_received"]
+    assert 0 < got <= sum(i in reads for i in ids) < ids.count(codec["BENCH_Truth"].frame_id) + got

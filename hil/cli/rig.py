@@ -4,6 +4,7 @@ the same without the virtual target (your own target answers on the bus, docs/pr
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Any
 
@@ -34,7 +35,9 @@ def _add(sub: Any, name: str, help_: str, roles: tuple[str, ...]) -> argparse.Ar
     g = sub.add_parser(name, help=help_)
     g.set_defaults(roles=roles)
     g.add_argument("experiment", help="experiment TOML file or preset name")
-    g.add_argument("--bus", required=True, help="INTERFACE:CHANNEL, e.g. socketcan:vcan0, hil_uds:rig")
+    g.add_argument("--bus", required="target" not in roles, default=None,
+                   help="INTERFACE:CHANNEL, e.g. socketcan:vcan0, hil_uds:rig"
+                        + ("" if "target" not in roles else " (default: a hil_uds channel of its own)"))
     add_run_options(g, "--out")
     g.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep",
                    help="lockstep virtual time (default) or paced by the real clock at the board's rate")
@@ -42,6 +45,15 @@ def _add(sub: Any, name: str, help_: str, roles: tuple[str, ...]) -> argparse.Ar
                    help="wall clock: late samples run back to back (queue), realign and count (count), "
                         "or stop after --max-overruns (stop)")
     g.add_argument("--max-overruns", type=_nonneg_int, default=100)
+    g.add_argument("--cpus", type=_cpus, default=None, metavar="auto|none|LIST",
+                   help="wall clock: the cores of the node processes, in order bench (with the schedule and "
+                        "the logger), then target (default auto: one allowed core each where there are enough)")
+    g.add_argument("--wait", choices=["auto", "poll", "sleep"], default="auto",
+                   help="wall clock: how a node waits for its socket: poll it (a core each at 100 %%, no wake-up "
+                        "latency) or sleep in it; auto: poll where a node has a core of its own and no --realtime")
+    g.add_argument("--realtime", action="store_true",
+                   help="wall clock: run the nodes under SCHED_FIFO (needs root, CAP_SYS_NICE or an rtprio "
+                        "limit; where refused the run says so and goes on as ordinary processes)")
     g.add_argument("--rx-buffer", type=_socket_bytes, default=None, metavar="BYTES",
                    help="the logger's socket receive buffer on SocketCAN (default 4 MiB; the kernel may cap "
                         "it, and the run says so)")
@@ -53,11 +65,21 @@ def _add(sub: Any, name: str, help_: str, roles: tuple[str, ...]) -> argparse.Ar
     return g
 
 
+def _cpus(spec: str) -> tuple[int, ...] | None:
+    from hil.running.realtime import parse_cpus
+    try:
+        return parse_cpus(spec)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix(f"--cpus {spec!r}: ")) from None
+
+
 def cmd_rig(a: argparse.Namespace) -> int:
     """Run the rig, write the report, print a summary; 1 if the run did not complete or its trace
     lost frames (unless ``--allow-loss``)."""
     from hil.running.loss import loss_line
     from hil.running.multiproc import parse_bus, run_rig
+    if a.bus is None:           # hil rig: a private hil_uds channel (no SocketCAN needed)
+        a.bus = f"hil_uds:rig{os.getpid()}"
     parse_bus(a.bus)
     exp = load_single_run(a)
     out = check_run_args(a, exp)       # run_rig checks that the bus opens before it writes anything
@@ -67,15 +89,15 @@ def cmd_rig(a: argparse.Namespace) -> int:
     res = run_rig(exp, out, a.bus, clock=a.clock, trace_format=a.trace_format, roles=a.roles,
                   signals_format=a.signals_format, figures=not a.no_figures, overrun=a.overrun,
                   max_overruns=a.max_overruns, log=lambda s: print(s, file=sys.stderr),
+                  cpus=a.cpus, realtime=a.realtime, wait=a.wait,
                   **({"rx_buffer": a.rx_buffer} if a.rx_buffer else {}))
     write_report_unless(a, out)
     m = res.metrics
     print(f"{exp.name} on {a.bus} ({a.clock}): {m['samples']} samples, {m['sim_time_s']:.3f} s simulated in "
           f"{m['wall_time_s']:.2f} s (real-time factor {m['real_time_factor'] or 0:.2f}), ended: {m['ended']}")
-    if "wall_clock" in m:
-        w = m["wall_clock"]
-        print(f"  wall clock: period {w['period_us']:.0f} us, jitter p50 {w['jitter_us_p50']:.1f} us, "
-              f"p99 {w['jitter_us_p99']:.1f} us, max {w['jitter_us_max']:.1f} us, overruns {w['overruns']}")
+    from hil.results.wallclock import summary_lines
+    for line in summary_lines(m):
+        print(line)
     print(f"  exit codes {m['nodes']['exit_codes']}; wrote {res.trace}, {out / 'metrics.json'}")
     sys.stdout.flush()
     for w in m.get("bus", {}).get("warnings", []):

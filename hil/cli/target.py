@@ -24,6 +24,10 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     g.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep",
                    help="the bench's clock: lockstep (it waits for the duties) or wall; sets the target's "
                         "timeouts (docs/protocol.md)")
+    g.add_argument("--cpu", type=int, default=None, help="wall clock: pin the target to this CPU")
+    g.add_argument("--realtime", action="store_true", help="wall clock: SCHED_FIFO (the run says if refused)")
+    g.add_argument("--poll", action="store_true",
+                   help="wall clock: poll the socket instead of sleeping in it (give it a core of its own)")
     add_run_options(g, "--seed", "--duration")
     g.set_defaults(func=cmd_target)
     return g
@@ -45,15 +49,30 @@ def cmd_target(a: argparse.Namespace) -> int:
         (out / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
     except OSError as exc:
         raise HilError(f"cannot prepare the output directory {out}: {exc}") from None
-    ns = argparse.Namespace(dir=str(out), interface=interface, channel=channel, clock=a.clock, wait_logger=False)
+    if (a.cpu is not None or a.realtime or a.poll) and a.clock != "wall":
+        raise HilError("--cpu, --realtime and --poll are for --clock wall (a lockstep target keeps virtual time)")
+    ns = argparse.Namespace(dir=str(out), interface=interface, channel=channel, clock=a.clock, wait_logger=False,
+                            poll=a.poll)
     signal.signal(signal.SIGTERM, node._Stop.on_signal)
     signal.signal(signal.SIGINT, node._Stop.on_signal)
+    target = TargetProcess(ns)
+    if a.clock == "wall":
+        from hil.running.realtime import apply
+        try:
+            target.realtime = apply(a.cpu, a.realtime)
+        except OverflowError:
+            raise HilError(f"--cpu {a.cpu}: not a CPU number") from None
+        for msg in target.realtime["messages"]:
+            print(f"hil target: {msg}", file=sys.stderr)
     print(f"hil target: {exp.name} ({exp.board}) on {a.bus} ({a.clock}): waiting for the bench", file=sys.stderr,
           flush=True)
-    code = TargetProcess(ns).run()
+    code = target.run()
     stats = json.loads((out / "node-target.json").read_text()) if (out / "node-target.json").exists() else {}
     said = {node.EXIT_DONE: "the bench said DONE", node.EXIT_PEER_LOST: "the bench went away",
             node.EXIT_STOPPED: "stopped"}.get(code, f"exit {code}")
-    print(f"hil target: {said}: {stats.get('samples', 0)} samples, state {stats.get('state')}, fault "
-          f"{stats.get('fault')}; results in {out}")
+    from dbc.protocol import TargetFault, TargetState
+    state, fault = stats.get("state"), stats.get("fault")
+    state = TargetState(state).name if state in TargetState._value2member_map_ else state
+    fault = TargetFault(fault).name if fault in TargetFault._value2member_map_ else fault
+    print(f"hil target: {said}: {stats.get('samples', 0)} samples, state {state}, fault {fault}; results in {out}")
     return code

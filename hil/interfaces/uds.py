@@ -8,7 +8,10 @@ python-can interface ``hil_uds``, so ``can_logger -i hil_uds -c NAME``, ``can_vi
 
 SocketCAN semantics where they matter: every other node on the channel receives each frame;
 own frames come back only with ``receive_own_messages=True``; frames are timestamped on
-receipt (``time.time()``); classic and FD frames with BRS/ESI, up to 64 bytes. Reliable and
+receipt (``time.time()``); classic and FD frames with BRS/ESI, up to 64 bytes; receive
+filters of exact IDs (``can_filters`` with a full mask) act as SocketCAN's kernel filters: a
+bus publishes them beside its socket (``.ids``) and the senders do not send it what it refuses,
+so it is not woken for them (other filters are python-can's, on receipt). Reliable and
 ordered per sender: a Unix datagram socket keeps order and never drops, but a receiver's
 queue is short (``net.unix.max_dgram_qlen``, 10 datagrams on some kernels), so a sender never
 blocks on it: frames a receiver cannot take yet wait in a per-receiver backlog, in order, and
@@ -37,6 +40,7 @@ from can import BusABC, CanInitializationError, CanOperationError, Message
 
 # timestamp (sender, f64), arbitration id (u32), flags (u8), dlc (u8), length (u8), data
 _HDR = struct.Struct("<dIBBB")
+_AID = struct.Struct("<I")     # the arbitration id, at offset 8 (the flags at 12)
 _EXT, _FD, _BRS, _ESI, _RTR, _ERR = 1, 2, 4, 8, 16, 32
 
 
@@ -46,6 +50,14 @@ def channel_dir(channel: str, root: str | None = None) -> Path:
     return Path(root or os.environ.get("HIL_UDS_DIR") or tempfile.gettempdir()) / f"hil-uds-{channel}"
 
 
+def _read_ids(sock_path: str) -> frozenset[int] | None:
+    """The IDs a peer accepts (its ``.ids`` file beside its socket), None: all (no file, or unreadable)."""
+    try:
+        return frozenset(int(x) for x in Path(sock_path + ".ids").read_text().split())
+    except (OSError, ValueError):
+        return None
+
+
 class UdsBus(BusABC):
     def __init__(self, channel: Any = "hil", receive_own_messages: bool = False, fd: bool = True,
                  root: str | None = None, rcvbuf: int = 4 << 20, backlog_limit: int = 100_000,
@@ -53,6 +65,7 @@ class UdsBus(BusABC):
         self.channel_info = f"hil_uds channel {channel}"
         self.channel = str(channel)
         self._dir = channel_dir(self.channel, root)
+        self._dir_s = str(self._dir)
         try:
             self._dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -71,6 +84,8 @@ class UdsBus(BusABC):
             raise CanInitializationError(f"hil_uds: cannot bind {self._path}: {exc}") from None
         self.receive_own_messages = receive_own_messages
         self._own: deque[Message] = deque()
+        self._ids: frozenset[int] | None = None     # exact-ID receive filters (set_filters)
+        self._accepts: dict[str, frozenset[int] | None] = {}     # each peer's published filters
         self._peers: list[str] = []
         self._dir_mtime = -1.0
         self._refresh()
@@ -78,7 +93,7 @@ class UdsBus(BusABC):
 
     def _refresh(self) -> None:
         try:
-            mt = self._dir.stat().st_mtime_ns
+            mt = os.stat(self._dir_s).st_mtime_ns
         except FileNotFoundError:
             mt = -1
         if mt == self._dir_mtime:
@@ -89,17 +104,24 @@ class UdsBus(BusABC):
                            if e.name.endswith(".sock") and e.path != self._path]
         except FileNotFoundError:
             self._peers = []
+        self._accepts = {p: _read_ids(p) for p in self._peers}
 
     def send(self, msg: Message, timeout: float | None = None) -> None:
         flags = ((_EXT if msg.is_extended_id else 0) | (_FD if msg.is_fd else 0)
                  | (_BRS if msg.bitrate_switch else 0) | (_ESI if msg.error_state_indicator else 0)
                  | (_RTR if msg.is_remote_frame else 0) | (_ERR if msg.is_error_frame else 0))
         data = bytes(msg.data)
-        pkt = _HDR.pack(time.time(), msg.arbitration_id, flags, msg.dlc, len(data)) + data
+        aid = msg.arbitration_id
+        pkt = _HDR.pack(time.time(), aid, flags, msg.dlc, len(data)) + data
         if self._backlog:
             self._flush()
         self._refresh()
+        key = aid | (flags & _EXT) << 29
+        accepts = self._accepts
         for peer in list(self._peers):
+            ids = accepts.get(peer)
+            if ids is not None and key not in ids:
+                continue            # its filters refuse it: not delivered, the receiver not woken
             try:
                 self._sendto(pkt, peer)
             except (FileNotFoundError, ConnectionRefusedError):
@@ -151,32 +173,60 @@ class UdsBus(BusABC):
                        is_error_frame=bool(flags & _ERR), dlc=dlc, data=pkt[_HDR.size:_HDR.size + n],
                        channel=self.channel, is_rx=is_rx, check=False)
 
+    def _apply_filters(self, filters: Any) -> None:
+        """Exact 11- or 29-bit IDs (mask all ones) are filtered before a frame becomes a Message, as
+        SocketCAN's kernel filters do; any other filter is left to python-can's (in software)."""
+        ids: set[int] | None = set()
+        for f in filters or ():
+            full = 0x1FFFFFFF if f.get("extended") else 0x7FF
+            if f.get("can_mask", 0) & full != full:
+                ids = None
+                break
+            ids.add((f["can_id"] & full) | (1 << 29 if f.get("extended") else 0))
+        self._ids = frozenset(ids) if ids and filters else None
+        # Published beside the socket, so that the senders do not send what this bus refuses
+        # (as SocketCAN's kernel filters keep such a frame off the socket: no wake-up for it).
+        ids_path = self._path + ".ids"
+        try:
+            if self._ids is None:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(ids_path)
+            else:
+                tmp = ids_path + ".tmp"
+                Path(tmp).write_text(" ".join(map(str, sorted(self._ids))))
+                os.replace(tmp, ids_path)
+        except OSError:
+            pass                    # the senders send all: this bus still filters on receipt
+
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         if self._own:
             return self._own.popleft(), False
-        if self._backlog:
-            self._flush()
-        try:
-            if timeout != 0:
-                end = None if timeout is None else time.monotonic() + timeout
-                while True:
-                    # While frames wait in a backlog, wake up every ms to flush them.
-                    wait = None if end is None else max(0.0, end - time.monotonic())
-                    if self._backlog:
-                        wait = 1e-3 if wait is None else min(wait, 1e-3)
-                    r, _, _ = select.select([self._sock], [], [], wait)
-                    if r:
-                        break
-                    if self._backlog:
-                        self._flush()
-                    if end is not None and time.monotonic() >= end:
-                        return None, False
-            pkt = self._sock.recv(_HDR.size + 64)
-        except BlockingIOError:
-            return None, False
-        except OSError as exc:
-            raise CanOperationError(f"hil_uds: receive failed: {exc}") from None
-        return self._message(pkt, is_rx=True), False
+        ids = self._ids
+        end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            if self._backlog:
+                self._flush()
+            try:
+                pkt = self._sock.recv(_HDR.size + 64)
+            except BlockingIOError:
+                pkt = None
+            except OSError as exc:
+                raise CanOperationError(f"hil_uds: receive failed: {exc}") from None
+            if pkt is not None:
+                if ids is None or (_AID.unpack_from(pkt, 8)[0] | (pkt[12] & _EXT) << 29) in ids:
+                    return self._message(pkt, is_rx=True), ids is not None
+                continue                    # not for this node: dropped before it costs a Message
+            if timeout == 0:
+                return None, False
+            wait = None if end is None else end - time.monotonic()
+            if wait is not None and wait <= 0:
+                return None, False
+            if self._backlog:               # while frames wait in a backlog, wake up every ms to flush them
+                wait = 1e-3 if wait is None else min(wait, 1e-3)
+            try:
+                select.select([self._sock], [], [], wait)
+            except OSError as exc:
+                raise CanOperationError(f"hil_uds: receive failed: {exc}") from None
 
     def fileno(self) -> int:
         return self._sock.fileno()
@@ -195,6 +245,8 @@ class UdsBus(BusABC):
         super().shutdown()
         with contextlib.suppress(OSError):
             self._sock.close()
+        with contextlib.suppress(OSError):
+            os.unlink(self._path + ".ids")
         with contextlib.suppress(OSError):
             os.unlink(self._path)
         with contextlib.suppress(OSError):

@@ -172,8 +172,11 @@ def _run_sections(run_dir: Path, run: dict, m: dict) -> list[str]:
             ["estimator", "mean", "p50", "p99"],
             [[n, v["step_us_mean"], v["step_us_p50"], v["step_us_p99"]] for n, v in est.items()], "metrics"))
     if "wall_clock" in m:
-        w = m["wall_clock"]
-        parts.append("<h2>Wall clock</h2>" + _table(["", "value"], [[k, v] for k, v in w.items()], "metrics"))
+        from hil.results.wallclock import report_rows
+        rows, hist = report_rows(m)
+        parts.append("<h2>Wall clock</h2>" + _table(["", "value"], rows, "metrics")
+                     + "<h3>Sample start lateness (share of the period)</h3>"
+                     + _table(["lateness", "samples"], hist, "metrics"))
     if exp.get("paper"):
         parts.append("<h2>The paper's figures</h2>" + _table(
             ["item", "paper"], [[k, v] for k, v in exp["paper"].items()], "paper"))

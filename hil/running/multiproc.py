@@ -28,9 +28,11 @@ from hil.running.handoff import ROLES, read_results, read_sent
 from hil.running.loss import frame_accounting
 from hil.running.node import HEARTBEAT_TIMEOUT, RX_BUFFER, START_TIMEOUT
 from hil.running.plan import RunPlan
+from hil.running.realtime import placement, waits
 from hil.traces.recorder import TRACE_FORMATS
 
 IN_PROCESS_ONLY = ("virtual", "hil_virtual")
+SUPERVISE_WALL = 0.25       # s between the supervisor's looks at the nodes on the wall clock
 
 
 def parse_bus(spec: str, *, in_process_ok: bool = False) -> tuple[str, str]:
@@ -76,12 +78,26 @@ def _pdeathsig() -> None:   # pragma: no cover - runs in the child
 def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "lockstep",
             trace_format: str = "blf", signals_format: str = "npz", figures: bool = False,
             overrun: str = "queue", max_overruns: int = 100, rx_buffer: int = RX_BUFFER,
-            log=print, roles: tuple[str, ...] = ROLES) -> RunResult:
-    """Run ``exp`` with the nodes ``roles`` as processes on ``bus`` into ``out_dir`` (all three:
-    ``hil rig``; manager and bench: ``hil bench``, the target being somebody else's)."""
+            log=print, roles: tuple[str, ...] = ROLES, cpus: tuple[int, ...] | None = None,
+            realtime: bool = False, logger_in_bench: bool | None = None, wait: str = "auto") -> RunResult:
+    """Run ``exp`` with the nodes ``roles`` on ``bus`` into ``out_dir`` (all three: ``hil rig``;
+    manager and bench: ``hil bench``, the target being somebody else's). On the wall clock the
+    bench, the schedule and the logger share one process (``logger_in_bench``, default: on the
+    wall clock only; :mod:`hil.running.node_bench_logger`), each process is pinned to a core
+    (``cpus``: in order of the processes, None: the allowed cores in order, (): none) and, with
+    ``realtime``, asks for SCHED_FIFO; ``wait`` says how a process waits for its socket
+    (:func:`hil.running.realtime.waits`; :mod:`hil.running.realtime`)."""
     interface, channel = parse_bus(bus)
     if clock not in ("lockstep", "wall"):
         raise HilError(f"--clock {clock!r}: expected lockstep or wall")
+    if realtime and clock != "wall":
+        raise HilError("--realtime: only with --clock wall (a lockstep run keeps virtual time, whatever the OS does)")
+    procs_roles = processes(roles, clock, logger_in_bench)
+    cpu_of = placement(tuple(procs_roles), cpus) if clock == "wall" else {}
+    try:
+        poll_of = waits(cpu_of, wait, realtime)
+    except ValueError as exc:
+        raise HilError(str(exc)) from None
     if trace_format not in TRACE_FORMATS:
         raise HilError(f"unknown trace format {trace_format!r}")
     # The bus is checked before anything is written: a bad --bus leaves an earlier run in
@@ -96,28 +112,10 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
     started, wall0 = time.time(), time.perf_counter()
     ended = "completed"
     try:
-        for role in roles:
-            procs[role] = subprocess.Popen([sys.executable, "-m", "hil.running.node", role, *args],
-                                           preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None)
-            time.sleep(0.05)
-        (out / "node-pids.json").write_text(json.dumps({r: p.pid for r, p in procs.items()}) + "\n")
-        first_exit: float | None = None
-        limit = START_TIMEOUT + exp.duration * 1000 + 60     # a generous bound on any run
-        while any(p.poll() is None for p in procs.values()):
-            time.sleep(0.02)
-            codes = {r: p.poll() for r, p in procs.items()}
-            if first_exit is None and any(c not in (None, 0) for c in codes.values()):
-                first_exit = time.monotonic()
-                bad = [r for r, c in codes.items() if c not in (None, 0)]
-                log(f"hil rig: {', '.join(bad)} exited with {[codes[r] for r in bad]}; the others go safe")
-            # The others notice a lost peer within HEARTBEAT_TIMEOUT once running, within
-            # START_TIMEOUT while starting: give them that long to go safe and write their files.
-            grace = 2 * HEARTBEAT_TIMEOUT + 3 if (out / "node-bench.started").exists() else START_TIMEOUT + 3
-            if first_exit is not None and time.monotonic() - first_exit > grace:
-                _terminate(procs)
-            if time.perf_counter() - wall0 > limit:
-                ended = "timeout"
-                _terminate(procs)
+        _spawn(procs, procs_roles, args, cpu_of, realtime, poll_of, out)
+        # On the wall clock the supervisor looks seldom: each wake-up takes a node's core from it.
+        ended = _supervise(procs, out, START_TIMEOUT + exp.duration * 1000 + 60, wall0, log,
+                           SUPERVISE_WALL if clock == "wall" else 0.02)
     except KeyboardInterrupt:
         ended = "interrupted"
         for p in procs.values():
@@ -127,12 +125,61 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
     finally:
         _terminate(procs)
     wall = time.perf_counter() - wall0
-    codes = {r: p.returncode for r, p in procs.items()}
+    codes = {r: procs[p].returncode for p, rs in procs_roles.items() if p in procs for r in rs}
     res = _assemble(out, exp, interface, channel, clock, trace_format, signals_format, figures,
-                    codes, ended, started, wall, roles)
+                    codes, ended, started, wall, roles,
+                    {"processes": {p: list(rs) for p, rs in procs_roles.items()}, "cpus": cpu_of,
+                     "fifo_requested": realtime, "polling": poll_of} if clock == "wall" else None)
     if ended == "interrupted":
         raise KeyboardInterrupt
     return res
+
+
+def _supervise(procs: dict[str, subprocess.Popen], out: Path, limit: float, wall0: float, log,
+               every: float = 0.02) -> str:
+    """Wait for the node processes, looking every ``every`` s: one that fails makes the others go
+    safe (they notice on the bus) and, after a grace time, stopped; past ``limit`` s all are
+    stopped. How the run ended."""
+    first_exit: float | None = None
+    ended = "completed"
+    while any(p.poll() is None for p in procs.values()):
+        time.sleep(every)
+        codes = {r: p.poll() for r, p in procs.items()}
+        if first_exit is None and any(c not in (None, 0) for c in codes.values()):
+            first_exit = time.monotonic()
+            bad = [r for r, c in codes.items() if c not in (None, 0)]
+            log(f"hil rig: {', '.join(bad)} exited with {[codes[r] for r in bad]}; the others go safe")
+        # The others notice a lost peer within HEARTBEAT_TIMEOUT once running, within
+        # START_TIMEOUT while starting: give them that long to go safe and write their files.
+        grace = 2 * HEARTBEAT_TIMEOUT + 3 if (out / "node-bench.started").exists() else START_TIMEOUT + 3
+        if first_exit is not None and time.monotonic() - first_exit > grace:
+            _terminate(procs)
+        if time.perf_counter() - wall0 > limit:
+            ended = "timeout"
+            _terminate(procs)
+    return ended
+
+
+def _spawn(procs: dict[str, subprocess.Popen], procs_roles: dict[str, tuple[str, ...]], args: list[str],
+           cpu_of: dict[str, int | None], realtime: bool, poll_of: dict[str, bool], out: Path) -> None:
+    """Start the node processes (into ``procs`` as they start) and write ``node-pids.json``."""
+    for proc in procs_roles:
+        own = [*args, *(["--cpu", str(cpu_of[proc])] if cpu_of.get(proc) is not None else []),
+               *(["--fifo"] if realtime else []), *(["--poll"] if poll_of.get(proc) else [])]
+        procs[proc] = subprocess.Popen([sys.executable, "-m", "hil.running.node", proc, *own],
+                                       preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None)
+        time.sleep(0.05)
+    (out / "node-pids.json").write_text(json.dumps(
+        {r: procs[p].pid for p, rs in procs_roles.items() for r in rs}) + "\n")
+
+
+def processes(roles: tuple[str, ...], clock: str, logger_in_bench: bool | None = None) -> dict[str, tuple[str, ...]]:
+    """The node processes to start (in this order) and the roles each holds: on the wall clock
+    (or with ``logger_in_bench``) the bench and the manager in one, ``bench+manager``."""
+    merge = clock == "wall" if logger_in_bench is None else logger_in_bench
+    if merge and "bench" in roles and "manager" in roles:
+        return {"bench+manager": ("bench", "manager"), **{r: (r,) for r in roles if r not in ("bench", "manager")}}
+    return {r: (r,) for r in roles}
 
 
 def _prepare(out: Path, exp: Experiment) -> Path:
@@ -168,7 +215,8 @@ def _terminate(procs: dict[str, subprocess.Popen]) -> None:
 
 def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: str, trace_format: str,
               signals_format: str, figures: bool, codes: dict[str, int | None], ended: str,
-              started: float, wall: float, roles: tuple[str, ...] = ROLES) -> RunResult:
+              started: float, wall: float, roles: tuple[str, ...] = ROLES,
+              realtime: dict | None = None) -> RunResult:
     codec = RigCodec()
     res = read_results(out, roles)
     bench, target, manager = res.bench, res.target, res.manager
@@ -190,6 +238,9 @@ def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: s
         nodes={"bench": bench, "target": target, "recorder": manager, "exit_codes": codes},
         bus={"interface": interface, "channel": channel, "process": "separate", "clock": clock},
         extra={"wall_clock": bench["wall_clock"]} if "wall_clock" in bench else {}, error=error)
+    if realtime is not None:
+        rec.extra["realtime"] = {**realtime, "granted": {r: d["realtime"] for r, d in (
+            ("bench", bench), ("target", target)) if d and "realtime" in d}}
     names = {c.frame_id: c.name for c in codec.by_name.values()}
     sent = {r: d.get("frames_sent") if d else None for r, d in (("bench", bench), ("target", target),
                                                                   ("manager", manager)) if r in roles}

@@ -1,7 +1,13 @@
 """One rig node as an OS process on a named bus (started by ``hil rig``; see hil/multiproc.py).
 
-    python -m hil.running.node {bench,target,manager} --dir RUN_DIR --interface IF --channel CH
-                       [--clock lockstep|wall] [--trace-format blf|asc|log]
+    python -m hil.running.node {bench,target,manager,bench+manager} --dir RUN_DIR --interface IF
+                       --channel CH [--clock lockstep|wall] [--trace-format blf|asc|log]
+                       [--cpu N] [--fifo] [--poll]
+
+On the wall clock the bench, the schedule and the logger are one process, ``bench+manager``
+(:mod:`hil.running.node_bench_logger`); each process can be pinned to a core (``--cpu``), run
+under SCHED_FIFO (``--fifo``) and poll its socket instead of sleeping in it (``--poll``), see
+:mod:`hil.running.realtime`.
 
 The experiment is ``RUN_DIR/experiment.json``; each node builds its part from the run plan
 (:mod:`hil.running.nodes`, as ``hil run`` does) and hands its results back through
@@ -38,6 +44,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -94,14 +101,30 @@ def process_alive(pid: int) -> bool:
     return state is not None and state not in ("Z", "X")
 
 
+class SharedBus:
+    """Another node's bus seen by a node of the same process (the bench beside the logger): the
+    same socket, this node's own send counts, and no shutdown (the bus's owner closes it)."""
+
+    def __init__(self, bus: can.BusABC, send: Callable[..., None]) -> None:
+        self._bus = bus
+        self.send = send
+
+    def __getattr__(self, name: str):
+        return getattr(self._bus, name)
+
+    def shutdown(self) -> None:
+        pass
+
+
 class NodeProcess:
     """What every node process has: its arguments, the run plan, its bus and the stop flag
     (SIGTERM / SIGINT set it; the node goes to its safe state, says so on the bus, and exits)."""
 
     role = ""
-
     def __init__(self, a: argparse.Namespace) -> None:
         self.a = a
+        #: what the OS granted this node (:func:`hil.running.realtime.apply`), written with its statistics
+        self.realtime: dict = {}
         self.dir = Path(a.dir)
         d = json.loads((self.dir / "experiment.json").read_text())
         self.exp = Experiment.from_dict(d, d.get("name", "experiment"))
@@ -113,17 +136,27 @@ class NodeProcess:
         ``BENCH_``, ``HIL_``), by which a peer's frames are told apart for its liveness."""
         return frozenset(c.frame_id for n, c in self.codec.by_name.items() if n.startswith(prefix))
 
-    def open_bus(self, own: bool = False) -> can.BusABC:
+    def open_bus(self, own: bool = False, only: tuple[str, ...] | None = None) -> can.BusABC:
         """The node's bus; every frame it sends is counted per ID, which the run's loss accounting
         compares with the trace. The counts of the 11-bit IDs are in a file mapped in memory
         (:class:`hil.running.handoff.SentCounts`), counted before the send (and taken back if it
         raises): a node killed outright (SIGKILL) leaves the number of frames it handed to its bus,
         so the frames it still held (a backlog for a slow receiver) are counted lost; at most one
         more (a kill between the count and the send), and none of an ID of 2048 or more (the rig's
-        IDs are all 11-bit)."""
-        bus = can.Bus(interface=self.a.interface, channel=self.a.channel, fd=True, receive_own_messages=own)
+        IDs are all 11-bit). ``only``: the DBC messages this node reads; the others are filtered
+        out before they reach it (SocketCAN's kernel filters; hil_uds's before a Message is built)."""
+        filters = None if only is None else [
+            {"can_id": self.codec[name].frame_id, "can_mask": 0x7FF, "extended": False} for name in only]
+        bus = can.Bus(interface=self.a.interface, channel=self.a.channel, fd=True, receive_own_messages=own,
+                      can_filters=filters)
+        bus.uncounted_send = bus.send     # type: ignore[attr-defined]
+        bus.send = self.counted(bus.send)      # type: ignore[method-assign]
+        return bus
+
+    def counted(self, send: Callable[..., None]) -> Callable[..., None]:
+        """``send`` counting every frame per ID into this node's :class:`~hil.running.handoff.SentCounts`."""
         self._counts = handoff.SentCounts(self.dir, self.role)
-        counts, wide, send = self._counts.slots, self._counts.wide, bus.send
+        counts, wide = self._counts.slots, self._counts.wide
         n = len(counts)
 
         def counted(msg: can.Message, timeout: float | None = None) -> None:
@@ -136,8 +169,7 @@ class NodeProcess:
                 into[aid] -= 1      # not on the bus
                 raise
 
-        bus.send = counted      # type: ignore[method-assign]
-        return bus
+        return counted
 
     def wait_logger(self) -> bool:
         """With ``--wait-logger`` (``hil rig``): wait until the manager's socket is open
@@ -209,14 +241,16 @@ class NodeProcess:
 
 def _roles() -> dict[str, type[NodeProcess]]:
     from hil.running.node_bench import BenchProcess
+    from hil.running.node_bench_logger import BenchLoggerProcess
     from hil.running.node_manager import ManagerProcess
     from hil.running.node_target import TargetProcess
-    return {"bench": BenchProcess, "target": TargetProcess, "manager": ManagerProcess}
+    return {"bench": BenchProcess, "target": TargetProcess, "manager": ManagerProcess,
+            "bench+manager": BenchLoggerProcess}
 
 
 def _args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m hil.running.node")
-    ap.add_argument("role", choices=["bench", "target", "manager"])
+    ap.add_argument("role", choices=["bench", "target", "manager", "bench+manager"])
     ap.add_argument("--dir", required=True)
     ap.add_argument("--interface", required=True)
     ap.add_argument("--channel", required=True)
@@ -226,6 +260,10 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--max-overruns", type=int, default=100)
     ap.add_argument("--rx-buffer", type=int, default=RX_BUFFER,
                     help="manager: the receive buffer of its socket, bytes (SocketCAN)")
+    ap.add_argument("--cpu", type=int, default=None, help="wall clock: pin this node to this CPU")
+    ap.add_argument("--fifo", action="store_true", help="wall clock: ask for SCHED_FIFO (the run says if refused)")
+    ap.add_argument("--poll", action="store_true",
+                    help="wall clock: poll the socket while waiting instead of sleeping (a core of its own)")
     ap.add_argument("--wait-logger", action="store_true",
                     help="send nothing before the manager's socket is open (hil rig: exact loss accounting)")
     return ap.parse_args(argv)
@@ -237,6 +275,11 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _Stop.on_signal)
     try:
         node = _roles()[a.role](a)
+        if a.clock == "wall" or a.cpu is not None or a.fifo:
+            from hil.running.realtime import apply
+            node.realtime = apply(a.cpu, a.fifo)
+            for m in node.realtime["messages"]:
+                print(f"hil node {a.role}: {m}", file=sys.stderr, flush=True)
         if os.environ.get("HIL_NODE_PROFILE"):      # a cProfile of each node: RUN_DIR/node-ROLE.prof
             import cProfile
             prof = cProfile.Profile()

@@ -9,11 +9,12 @@ spin) and does not wait: duties that miss their period count as missing.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
+from collections.abc import Callable
 
 import can
-import numpy as np
 
 from dbc.protocol import BenchFault, ManagerState
 from hil.running import nodes
@@ -24,28 +25,38 @@ from hil.running.node import (
     PWM_WAIT,
     WALL_PWM_TIMEOUT,
     NodeProcess,
+    SharedBus,
 )
+from hil.running.realtime import Lateness, collector_off
 from host.bench_node import DONE, SAFE
 
+#: The messages the bench reads (the others are filtered out before they reach it).
+BENCH_READS = ("TGT_Pwm", "TGT_Status", "HIL_Status", "HIL_Ref", "HIL_Param")
 SPIN = 150e-6               # s, the hybrid wait spins (yielding the CPU) for the last 150 us
 
 
-def wait_until(deadline: float) -> float:
-    """Hybrid wait: sleep until SPIN before the deadline, then spin with sched_yield (so that the
-    other nodes on a 2-core machine still get the CPU); returns the lateness (s)."""
+def wait_until(deadline: float, spin: float = SPIN, yield_: bool = True) -> float:
+    """Hybrid wait: sleep until ``spin`` s before the deadline, then spin, with sched_yield
+    (``yield_``: so that the other nodes on a 2-core machine still get the CPU); returns the
+    lateness (s)."""
     now = time.perf_counter()
-    if deadline - now > SPIN:
-        time.sleep(deadline - now - SPIN)
-    yield_ = os.sched_yield
-    while (now := time.perf_counter()) < deadline:
-        yield_()
+    if deadline - now > spin:
+        time.sleep(deadline - now - spin)
+    if yield_:
+        sched_yield = os.sched_yield
+        while (now := time.perf_counter()) < deadline:
+            sched_yield()
+    else:
+        clock = time.perf_counter
+        while (now := clock()) < deadline:
+            pass
     return now - deadline
 
 
 class BenchProcess(NodeProcess):
     role = "bench"
 
-    def __init__(self, a) -> None:
+    def __init__(self, a, shared: can.BusABC | None = None) -> None:
         super().__init__(a)
         self.wall = a.clock == "wall"
         pwm_timeout = self.plan.bench_node.pwm_timeout
@@ -53,15 +64,30 @@ class BenchProcess(NodeProcess):
             # Python on a shared 2-core machine misses single periods (GC, scheduling); on the wall
             # clock the bench holds the last duties and goes safe only after WALL_PWM_TIMEOUT s.
             pwm_timeout = max(pwm_timeout, round(WALL_PWM_TIMEOUT / self.plan.T_s))
-        self.bus = self.open_bus()
+        # Its own socket, reading only its messages; or (``shared``) the logger's socket in the
+        # same process (:mod:`hil.running.node_bench_logger`), its sends counted as its own.
+        self.bus = (self.open_bus(only=BENCH_READS) if shared is None
+                    else SharedBus(shared, self.counted(shared.uncounted_send)))
         self.node = nodes.bench_node(self.plan, self.bus, self.codec, pwm_timeout=pwm_timeout)
         self._hil_sts, self._tgt_sts = self.codec["HIL_Status"], self.codec["TGT_Status"]
         self._from_target = self.ids_of("TGT_")
         self._from_manager = self.ids_of("HIL_")
         self.horizon = -1               # the last sample the manager has scheduled
         self.seen_target = self.seen_manager = False
-        self.jitter: list[float] = []
+        self.timing = Lateness(self.plan.T_s)     # wall clock: each sample's start lateness and work
+        #: s spent per stage over the run: taking what came in, sample (sensors, frames out), advance (plant)
+        self.stage_s = [0.0, 0.0, 0.0]
         self.overruns = 0
+        #: Wall clock: what the process does while it waits for a sample's deadline, called with the
+        #: deadline (the logger and the schedule of :mod:`hil.running.node_bench_logger`); True: stop.
+        self.idle: Callable[[float], bool] | None = None
+        self.spin, self.spin_yield = SPIN, True
+        #: takes and handles what has come before a sample (the logger's process: records it too)
+        self.take: Callable[[], None] = self._take
+        #: handles a frame received while it waits (lockstep; the logger's process: records it too)
+        self.receive: Callable[[can.Message], None] = self.handle
+        self.extra_stats: dict = {}     # written with the node's statistics (gc, realtime, ...)
+        self.extra_stages: dict[str, float] = {}    # s per stage measured elsewhere (the logger's)
 
     def handle(self, msg: can.Message) -> None:
         aid = msg.arbitration_id
@@ -103,17 +129,20 @@ class BenchProcess(NodeProcess):
         if code:
             return code
         self.node.send_timing = self.wall   # BENCH_Timing with the heartbeat: jitter and overruns on the bus
-        self.deadline = time.perf_counter()
-        k = 0
+        k, gc_record = 0, {}
         try:
-            k, code = self._loop()
+            with collector_off(gc_record) if self.wall else contextlib.nullcontext():
+                self.deadline = time.perf_counter()     # after the collection that precedes the loop
+                k, code = self._loop()
         finally:
+            if gc_record:
+                self.extra_stats["gc"] = gc_record
             self._finish(code, k, time.perf_counter() - t_start)
         return code
 
     def _loop(self) -> tuple[int, int]:
         """The samples; returns (samples done, exit code)."""
-        node, n = self.node, self.plan.n
+        node, n, clock = self.node, self.plan.n, time.perf_counter
         for k in range(n):
             if self.stopped:
                 node.go_safe(BenchFault.STOPPED)
@@ -125,16 +154,26 @@ class BenchProcess(NodeProcess):
             elif self._pace():
                 node.go_safe(BenchFault.STOPPED)
                 return k, EXIT_STOPPED
-            while (msg := self.bus.recv(0.0)) is not None:     # what came in (duties of k-1, refs)
-                self.handle(msg)
+            t0 = clock()
+            self.take()                 # what came in (the duties of k-1, references)
+            t1 = clock()
             node.sample(k)
+            t2 = clock()
             node.advance(k)
+            st = self.stage_s
+            st[0] += t1 - t0
+            st[1] += t2 - t1
+            st[2] += clock() - t2
             if node.state == SAFE:
                 return k, EXIT_PEER_LOST
             if not self.wall and not self._wait_duties(k):
                 node.go_safe(BenchFault.STOPPED if self.stopped else BenchFault.PWM_TIMEOUT)
                 return k, EXIT_STOPPED if self.stopped else EXIT_PEER_LOST
         return n, EXIT_DONE
+
+    def _take(self) -> None:
+        while (msg := self.bus.recv(0.0)) is not None:
+            self.handle(msg)
 
     def _wait_horizon(self, k: int) -> bool:
         """Lockstep: wait until the manager has scheduled sample k (False: the manager is gone,
@@ -157,7 +196,7 @@ class BenchProcess(NodeProcess):
             if msg is not None:
                 if msg.arbitration_id in ids:
                     quiet = now
-                self.handle(msg)
+                self.receive(msg)
             if msg is None or now - checked >= PWM_WAIT:
                 checked = now
                 if self.stopped or self.peer_gone(peer, now - quiet):
@@ -167,9 +206,12 @@ class BenchProcess(NodeProcess):
     def _pace(self) -> bool:
         """Wall clock: wait for this sample's deadline; True if the overrun strategy says stop."""
         node, T_s = self.node, self.plan.T_s
+        busy = time.perf_counter() - self.deadline      # the last sample's work, from its deadline
         self.deadline += T_s
-        late = wait_until(self.deadline)
-        self.jitter.append(late)
+        if self.idle is not None and self.idle(self.deadline - self.spin):
+            return True
+        late = wait_until(self.deadline, self.spin, self.spin_yield)
+        self.timing.add(late, busy if self.timing.late.count else None)
         node.jitter_us = late * 1e6
         node.jitter_max_us = max(node.jitter_max_us, node.jitter_us)
         if late > T_s:
@@ -186,12 +228,14 @@ class BenchProcess(NodeProcess):
         node.send_status(SAFE if code else DONE)
         stats = node.stats()
         stats.update({"exit": code, "samples_done": k, "wall_s": wall_s, "clock": self.a.clock})
-        if self.jitter:
-            j = np.asarray(self.jitter) * 1e6
-            p50, p99 = np.percentile(j, [50, 99])
-            stats["wall_clock"] = {"period_us": self.plan.T_s * 1e6, "jitter_us_p50": float(p50),
-                                   "jitter_us_p99": float(p99), "jitter_us_max": float(j.max()),
-                                   "overruns": self.overruns, "overrun_strategy": self.a.overrun}
+        stats.update(self.extra_stats)
+        if self.realtime:
+            stats["realtime"] = self.realtime
+        if self.timing.late.count:
+            stats["wall_clock"] = self.timing.record(self.overruns, self.a.overrun, node.stats())
+            stages = dict(zip(("take", "sample", "advance"), self.stage_s, strict=True))
+            stages.update(self.extra_stages)
+            stats["wall_clock"]["stages_us_mean"] = {kk: 1e6 * v / max(k, 1) for kk, v in stages.items()}
         self.write_stats(stats)
         time.sleep(0.05)
         self.bus.shutdown()

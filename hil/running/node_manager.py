@@ -14,6 +14,8 @@ import json
 import sys
 import time
 
+import can
+
 from dbc.protocol import BenchState, ManagerState
 from hil.errors import OutputError
 from hil.interfaces.rxqovfl import DropWatch, watch_drops
@@ -51,10 +53,12 @@ def _lookahead(sock: DropWatch | None) -> int:
 class ManagerProcess(NodeProcess):
     role = "manager"
 
-    def __init__(self, a) -> None:
+    def __init__(self, a, own: bool = True) -> None:
         super().__init__(a)
         self.n = self.plan.n
-        self.bus = self.open_bus(own=True)
+        # Its own frames back from the bus (``own``), for the trace; the bench's process, which
+        # logs them as it sends them, does without.
+        self.bus = self.open_bus(own=own)
         self.socket = watch_drops(self.bus, a.rx_buffer)
         self.lookahead = _lookahead(self.socket)
         self._drops_said = 0
@@ -69,6 +73,10 @@ class ManagerProcess(NodeProcess):
         self.ticked = -1
         self.announced = -1         # the horizon last said in a HIL_Status
         self.k_seen = -1
+        self.stats_extra: dict = {}         # written with the statistics (the logger's record, ...)
+        meas = self.codec[self.plan.can.layout.meas]
+        self._meas_id, self._bsts = meas.frame_id, self.codec["BENCH_Status"]
+        self._seq_mask = (1 << meas.signal_bits(0)) - 1      # the measurement's Seq: 8 or 16 bits
 
     def tick_to(self, k_max: int) -> None:
         """Schedule up to sample ``k_max``; at the end of the schedule say so (the bench may run on)."""
@@ -124,8 +132,6 @@ class ManagerProcess(NodeProcess):
         return code
 
     def _loop(self) -> int:
-        meas, bsts = self.codec[self.plan.can.layout.meas], self.codec["BENCH_Status"]
-        mask = (1 << meas.signal_bits(0)) - 1      # the measurement's Seq: 8 or 16 bits
         last_frame = last_hb = checked = t0 = time.monotonic()
         from_bench = self.ids_of("BENCH_")
         while True:
@@ -136,28 +142,36 @@ class ManagerProcess(NodeProcess):
             if self.k_seen < 0 and now - last_hb > 0.05:     # keep saying RUNNING until the bench starts
                 self.man.send_status(self.ticked)
                 last_hb = now
-            if msg is not None:
-                self.rec.record(msg)
-                if msg.arbitration_id in from_bench:
-                    last_frame = now
+            if msg is not None and msg.arbitration_id in from_bench:
+                last_frame = now
             if msg is None or now - checked >= 0.5:        # the bench's silence, not the bus's
                 checked = now
                 if self._bench_lost(now - last_frame, t0):
                     return self._bench_exit()
-            if msg is None:
-                continue
-            aid = msg.arbitration_id
-            if aid == meas.frame_id:
-                seq = msg.data[0] if mask == 0xFF else msg.data[0] | (msg.data[1] << 8)
-                self.k_seen = seq if self.k_seen < 0 else self.k_seen + ((seq - self.k_seen) & mask)
-                if self.k_seen + self.lookahead > self.ticked:
-                    self.tick_to(self.k_seen + self.lookahead)   # its heartbeats carry the horizon
-                if self.socket is not None and self.socket.drops != self._drops_said:
-                    self._say_drops()
-            elif aid == bsts.frame_id:
-                state = bsts.decode(msg.data).BenchSts_State
-                if state in _BENCH_ENDED:
-                    return EXIT_DONE if state == BenchState.DONE else EXIT_PEER_LOST
+            if msg is not None and (code := self.on_frame(msg)) is not None:
+                return code
+
+    def on_frame(self, msg: can.Message) -> int | None:
+        """Record one frame and :meth:`follow` it."""
+        self.rec.record(msg)
+        return self.follow(msg)
+
+    def follow(self, msg: can.Message) -> int | None:
+        """Follow the run: the bench's measurement moves the schedule on (``lookahead`` samples
+        ahead of it); the bench's end state ends the run (its exit code)."""
+        aid = msg.arbitration_id
+        if aid == self._meas_id:
+            seq = msg.data[0] if self._seq_mask == 0xFF else msg.data[0] | (msg.data[1] << 8)
+            self.k_seen = seq if self.k_seen < 0 else self.k_seen + ((seq - self.k_seen) & self._seq_mask)
+            if self.k_seen + self.lookahead > self.ticked:
+                self.tick_to(self.k_seen + self.lookahead)   # its heartbeats carry the horizon
+            if self.socket is not None and self.socket.drops != self._drops_said:
+                self._say_drops()
+        elif aid == self._bsts.frame_id:
+            state = self._bsts.decode(msg.data).BenchSts_State
+            if state in _BENCH_ENDED:
+                return EXIT_DONE if state == BenchState.DONE else EXIT_PEER_LOST
+        return None
 
     def _say_drops(self) -> None:
         """The kernel dropped frames on the logger's socket: say so now (once per second at most)."""
@@ -225,6 +239,7 @@ class ManagerProcess(NodeProcess):
         stats = self.rec.stats()
         stats.update({"exit": code, "frame_ids": {str(k): v for k, v in self.rec.frame_ids.items()},
                       "wall_s": wall_s, "samples_seen": self.k_seen + 1, "lookahead": self.lookahead})
+        stats.update(self.stats_extra)
         if self.socket is not None:
             stats["logger_socket"] = self.socket.as_dict()
             stats["kernel_drops"] = self.socket.drops

@@ -10,6 +10,7 @@ DONE (or its own safe state).
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 from dbc.protocol import BenchState, TargetFault
@@ -22,6 +23,11 @@ from hil.running.node import (
     PWM_WAIT,
     NodeProcess,
 )
+from hil.running.realtime import collector_off
+
+#: The messages the target reads besides its layout's measurement frame (the others, the bench's
+#: ground truth among them, are filtered out before they reach it).
+TARGET_READS = ("BENCH_Aux", "BENCH_Status", "HIL_Status", "HIL_Ref", "HIL_Param")
 
 
 class TargetProcess(NodeProcess):
@@ -29,63 +35,80 @@ class TargetProcess(NodeProcess):
 
     def __init__(self, a) -> None:
         super().__init__(a)
-        self.bus = self.open_bus()
+        self.bus = self.open_bus(only=(self.plan.can.layout.meas, *TARGET_READS))
         self.node = nodes.target_node(self.plan, self.bus, self.codec)
         #: how long a silence is before a look at the bench: lockstep, PWM_WAIT then its process
         self.wait = PWM_WAIT if self.lockstep else HEARTBEAT_TIMEOUT
+        #: wall clock, a core of its own: poll the socket instead of sleeping in it (a sleeping
+        #: process on a virtual machine's idle core wakes 50-100 us late: measured)
+        self.poll = bool(getattr(a, "poll", False)) and not self.lockstep
+        self.received = 0       # frames that reached it (its receive filters passed)
 
     def run(self) -> int:
-        node, app = self.node, self.node.app
-        code = EXIT_DONE
-        started = False
-        last = 0.0
         if not self.wait_logger():
             self.bus.shutdown()
             return EXIT_STOPPED if self.stopped else EXIT_PEER_LOST
-        t0 = quiet = checked = time.monotonic()
-        from_bench = self.ids_of("BENCH_")
+        code, gc_record = EXIT_DONE, {}
         try:
-            while True:
-                if self.stopped:
-                    app.safe_state(TargetFault.STOPPED)
-                    code = EXIT_STOPPED
-                    break
-                if not started and time.monotonic() - last > 0.05:
-                    node.send_status(0)
-                    last = time.monotonic()
-                msg = self.bus.recv(0.01 if not started else self.wait)
-                now = time.monotonic()
-                if msg is not None:
-                    if msg.arbitration_id in from_bench:
-                        quiet = now
-                    node.handle(msg)
-                    started = started or node.k >= 0
-                    if node.done:
-                        code = EXIT_DONE if node.bench_state == BenchState.DONE else EXIT_PEER_LOST
-                        break
-                if not started:
-                    lost = self.start_over(t0, "bench")
-                elif msg is None or now - checked >= self.wait:
-                    checked = now
-                    # wall clock: HEARTBEAT_TIMEOUT of silence; lockstep: the bench's process
-                    lost = now - quiet >= self.wait if not self.lockstep else self.peer_gone("bench", now - quiet)
-                else:
-                    lost = False
-                if lost:
-                    app.safe_state(TargetFault.BENCH_LOST)      # no measurements: PWM off
-                    code = EXIT_PEER_LOST
-                    break
+            with collector_off(gc_record) if not self.lockstep else contextlib.nullcontext():
+                code = self._loop()
         finally:
-            self._finish(code)
+            self._finish(code, gc_record)
         return code
 
-    def _finish(self, code: int) -> None:
+    def _loop(self) -> int:
+        """Every frame as it comes, until the bench is done or gone, or this node is stopped."""
+        node, app = self.node, self.node.app
+        t0 = quiet = checked = time.monotonic()
+        from_bench = self.ids_of("BENCH_")
+        started, last, now = False, 0.0, t0
+        recv = self.bus.recv
+        while True:
+            if self.stopped:
+                app.safe_state(TargetFault.STOPPED)
+                return EXIT_STOPPED
+            if not started and time.monotonic() - last > 0.05:
+                node.send_status(0)
+                last = time.monotonic()
+            if self.poll and started:       # its core to itself: no wake-up latency
+                end = now + self.wait
+                while (msg := recv(0.0)) is None and time.monotonic() < end:
+                    pass
+            else:
+                msg = recv(0.01 if not started else self.wait)
+            now = time.monotonic()
+            if msg is not None:
+                self.received += 1
+                if msg.arbitration_id in from_bench:
+                    quiet = now
+                node.handle(msg)
+                started = started or node.k >= 0
+                if node.done:
+                    return EXIT_DONE if node.bench_state == BenchState.DONE else EXIT_PEER_LOST
+            if not started:
+                lost = self.start_over(t0, "bench")
+            elif msg is None or now - checked >= self.wait:
+                checked = now
+                # wall clock: HEARTBEAT_TIMEOUT of silence; lockstep: the bench's process
+                lost = now - quiet >= self.wait if not self.lockstep else self.peer_gone("bench", now - quiet)
+            else:
+                lost = False
+            if lost:
+                app.safe_state(TargetFault.BENCH_LOST)      # no measurements: PWM off
+                return EXIT_PEER_LOST
+
+    def _finish(self, code: int, gc_record: dict) -> None:
         node, app = self.node, self.node.app
         node.send_status(k=max(node.k, 0))
         handoff.write_target_arrays(
             self.dir, node.turnarounds, {e.name: ts for e, ts in zip(app.estimators, app.est_times, strict=True)})
         stats = node.stats()
-        stats.update({"exit": code, "overruns": node.overruns, "slots": list(app.telemetry_slots())})
+        stats.update({"exit": code, "overruns": node.overruns, "slots": list(app.telemetry_slots()),
+                      "frames_received": self.received})
+        if gc_record:
+            stats["gc"] = gc_record
+        if self.realtime:
+            stats["realtime"] = self.realtime
         self.write_stats(stats)
         time.sleep(0.05)
         self.bus.shutdown()

@@ -147,18 +147,27 @@ class TraceRecorder:
             self.flush()
         return n
 
+    @property
+    def pending(self) -> int:
+        """Frames taken off the bus and not yet written."""
+        return len(self._pending)
+
     def record(self, msg: can.Message) -> None:
         """Log one frame received elsewhere (the cross-process manager's own loop)."""
         self._pending.append(msg)
         if len(self._pending) >= self.batch:
             self.flush()
 
-    def flush(self) -> None:
-        """Write the pending frames to the trace and their decoded rows to the store."""
+    def flush(self, most: int | None = None) -> None:
+        """Write the pending frames (the first ``most`` of them) to the trace and their decoded
+        rows to the store."""
         msgs = self._pending
         if not msgs:
             return
-        self._pending = []
+        if most is not None and most < len(msgs):
+            msgs, self._pending = msgs[:most], msgs[most:]
+        else:
+            self._pending = []
         if self.sort:       # several wire channels deliver in turn: the trace in time order
             msgs.sort(key=_TS)
         if self.write_error is not None:        # the trace is broken off: counted, not written
