@@ -316,7 +316,7 @@ BAD_ARGS = [
     (["run", PRESET, "--out", "{file}"], "--out {file}: exists and is not a directory"),
     (["run", PRESET, "--out", "{file}/sub"], "--out {file}/sub: {file} is not a directory"),
     (["run", "eckf_table2_150", "--out", "{file}"], "--out {file}: exists and is not a directory"),
-    (["rig", PRESET], "the following arguments are required: --bus"),
+    (["bench", PRESET], "the following arguments are required: --bus"),     # hil rig: a hil_uds channel of its own
     (["rig", PRESET, "--bus", "socketcan"], "--bus 'socketcan': expected INTERFACE:CHANNEL"),
     (["rig", PRESET, "--bus", ":vcan0"], "--bus ':vcan0': empty interface"),
     (["rig", PRESET, "--bus", "foo:bar:baz"], "--bus 'foo:bar:baz': unknown python-can interface 'foo'"),

@@ -288,3 +288,20 @@ def test_hil_rig_on_the_wall_clock_in_one_command(tmp_path):
     assert "Wall clock" in html and "Sample start lateness" in html and "late duties" in html
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["frame_loss"]["lost_total"] == 0
+
+
+def test_the_supervisor_waits_while_the_trace_is_written(tmp_path):
+    """A node that failed makes the supervisor stop the others after a grace time, but not the
+    bench's process while it writes the trace after its loop (``node-manager.writing``)."""
+    import time
+
+    from hil.running.multiproc import _supervise
+    from hil.running.node_bench_logger import WRITING
+    (tmp_path / "node-bench.started").touch()           # running: the grace is 2 HEARTBEAT_TIMEOUT + 3 s
+    (tmp_path / WRITING).touch()
+    procs = {"target": subprocess.Popen([sys.executable, "-c", "raise SystemExit(3)"]),
+             "bench+manager": subprocess.Popen([sys.executable, "-c", "import time; time.sleep(9)"])}
+    t0 = time.monotonic()
+    ended = _supervise(procs, tmp_path, 60.0, time.perf_counter(), lambda *a: None, every=0.05)
+    assert ended == "completed" and procs["bench+manager"].returncode == 0      # not terminated at 7 s
+    assert time.monotonic() - t0 >= 8.5

@@ -9,7 +9,7 @@ python-can interface ``hil_uds``, so ``can_logger -i hil_uds -c NAME``, ``can_vi
 SocketCAN semantics where they matter: every other node on the channel receives each frame;
 own frames come back only with ``receive_own_messages=True``; frames are timestamped on
 receipt (``time.time()``); classic and FD frames with BRS/ESI, up to 64 bytes; receive
-filters of exact IDs (``can_filters`` with a full mask) act as SocketCAN's kernel filters: a
+filters of exact IDs (``can_filters`` with a full mask and ``extended`` given) act as SocketCAN's kernel filters: a
 bus publishes them beside its socket (``.ids``) and the senders do not send it what it refuses,
 so it is not woken for them (other filters are python-can's, on receipt). Reliable and
 ordered per sender: a Unix datagram socket keeps order and never drops, but a receiver's
@@ -125,8 +125,10 @@ class UdsBus(BusABC):
             try:
                 self._sendto(pkt, peer)
             except (FileNotFoundError, ConnectionRefusedError):
-                # A node that has gone away: forget it (and its socket file if nobody listens).
+                # A node that has gone away: forget it (and its files if nobody listens).
                 self._peers.remove(peer)
+                with contextlib.suppress(OSError):
+                    os.unlink(peer + ".ids")
                 if not os.path.exists(peer):
                     continue
                 with contextlib.suppress(OSError):
@@ -179,8 +181,8 @@ class UdsBus(BusABC):
         ids: set[int] | None = set()
         for f in filters or ():
             full = 0x1FFFFFFF if f.get("extended") else 0x7FF
-            if f.get("can_mask", 0) & full != full:
-                ids = None
+            if "extended" not in f or f.get("can_mask", 0) & full != full:
+                ids = None          # (without "extended" python-can matches both widths)
                 break
             ids.add((f["can_id"] & full) | (1 << 29 if f.get("extended") else 0))
         self._ids = frozenset(ids) if ids and filters else None

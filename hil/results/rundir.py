@@ -227,7 +227,8 @@ RUN_FILES = ("metrics.json", "run.json", "report.html", "experiment.json", "spee
 _VARIANT_DIR = re.compile(r"^\d{2,}_")
 #: The files of hil rig's node processes (hil.running.handoff, hil.running.node*).
 NODE_FILES = frozenset({f"node-{r}{x}" for r in ("bench", "target", "manager", "bench+manager")
-                        for x in (".json", ".json.tmp", ".started", ".error", ".prof", ".listening", ".sent")}
+                        for x in (".json", ".json.tmp", ".started", ".error", ".prof", ".listening", ".sent",
+                                  ".writing")}
                        | {"node-pids.json", "node-target-turnaround.npy", "node-target-estimators.npz",
                           "node-manager-tables.npz"})
 #: The directory of the manager's decoded rows (hil.traces.columns.ColumnStore.keep).

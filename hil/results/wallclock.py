@@ -1,6 +1,6 @@
 """A wall-clock run's timing, in words: the lines ``hil rig``/``hil bench`` print and the rows of
 the report's "Wall clock" section, from the ``wall_clock`` and ``realtime`` records of
-metrics.json (:func:`hil.running.realtime.wall_clock_record`)."""
+metrics.json (:meth:`hil.running.realtime.Lateness.record`)."""
 
 from __future__ import annotations
 

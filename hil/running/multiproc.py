@@ -118,10 +118,7 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
                            SUPERVISE_WALL if clock == "wall" else 0.02)
     except KeyboardInterrupt:
         ended = "interrupted"
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        _wait(procs, 10.0)
+        _stop(procs, out)
     finally:
         _terminate(procs)
     wall = time.perf_counter() - wall0
@@ -152,12 +149,30 @@ def _supervise(procs: dict[str, subprocess.Popen], out: Path, limit: float, wall
         # The others notice a lost peer within HEARTBEAT_TIMEOUT once running, within
         # START_TIMEOUT while starting: give them that long to go safe and write their files.
         grace = 2 * HEARTBEAT_TIMEOUT + 3 if (out / "node-bench.started").exists() else START_TIMEOUT + 3
-        if first_exit is not None and time.monotonic() - first_exit > grace:
+        if first_exit is not None and time.monotonic() - first_exit > grace and not _writing(out):
             _terminate(procs)
         if time.perf_counter() - wall0 > limit:
             ended = "timeout"
             _terminate(procs)
     return ended
+
+
+def _stop(procs: dict[str, subprocess.Popen], out: Path) -> None:
+    """Ctrl-C: SIGTERM to the nodes (they go safe and write their results), up to 10 s for them,
+    and as long as the bench's process writes the trace after its loop (up to 10 minutes)."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    _wait(procs, 10.0)
+    end = time.monotonic() + 600.0
+    while _writing(out) and any(p.poll() is None for p in procs.values()) and time.monotonic() < end:
+        time.sleep(0.1)
+
+
+def _writing(out: Path) -> bool:
+    """Whether the bench's process is writing the trace after its loop (hil.running.node_bench_logger)."""
+    from hil.running.node_bench_logger import WRITING
+    return (out / WRITING).exists()
 
 
 def _spawn(procs: dict[str, subprocess.Popen], procs_roles: dict[str, tuple[str, ...]], args: list[str],

@@ -6,18 +6,21 @@ bench misses its deadlines whenever the logger has the core it wanted. Here the 
 holds the experiment manager and the recorder (:mod:`hil.running.node_manager`), as a real bench
 computer logs beside its real-time loop:
 
-- **One socket**, as one CAN controller: the bench's and the manager's frames come back to it
-  (SocketCAN echoes them at TX complete) and are logged and dispatched like the received ones,
-  so every frame crosses the OS once per process instead of once per node.
+- **One socket**, as one CAN controller, opened without echoes: the frames the process sends
+  are logged and dispatched as it sends them (an echo would cost a receive and a Message each:
+  measured, about 8 us a frame), so every frame crosses the OS once per process, not per node.
+  On real hardware this logs a frame the driver took even if it never reached the wire (bus
+  off, no acknowledgement); on vcan and hil_uds there is no such case.
 - **The loop takes the frames** while it waits for each sample's deadline (:meth:`idle`): a
-  frame is taken off the socket, followed by the manager (the measurement moves the schedule
-  on) and by the bench (duties, references), and queued for the trace.
+  frame is taken off the socket, handled by the bench (duties, references) and kept for the trace.
 - **The trace is written after the loop**: a recorder's batch (BLF encoding and the decoded
   rows) costs about 400 us a call, more than any period's slack, and a writer thread would hold
   the interpreter that the loop needs (measured: the late samples tripled). So the loop keeps
-  each frame raw in a memory-mapped spool on disk (:class:`~hil.traces.spool.FrameSpool`, about a
-  microsecond a frame, memory flat), and the recorder writes the trace from it when the bench
-  has finished (a few microseconds a frame: the run's end says how long).
+  each frame raw in a spool (:class:`~hil.traces.spool.FrameSpool`: in memory, its full chunks
+  written to disk by a helper thread; about 1.5 us a frame). When the bench has finished, the
+  frames still in flight are taken into it too, and the recorder writes the trace from it (a few
+  microseconds a frame; ``node-manager.writing`` tells the supervisor to wait; the run's end
+  says how long it took).
 
 The two parts count their own frames sent and write their own results (``node-bench.json``,
 ``node-manager.json``): for the supervisor and the loss accounting it is the run of three nodes.
@@ -44,6 +47,7 @@ SPIN_FIFO = 20e-6         # s: the same under SCHED_FIFO
 SWITCH_INTERVAL = 20e-6   # s: how soon the spool's helper thread gives the interpreter back to the loop
 SPIN_SHORT = 50e-6        # s: the last stretch before a deadline spun (sleeps end late by the timer slack)
 SPOOL_DIR = "node-manager-spool"
+WRITING = "node-manager.writing"    # exists while the trace is written after the loop
 REPLAY_BATCH = 4096       # frames handed to the recorder at once after the loop
 
 
@@ -58,12 +62,16 @@ class BenchLoggerProcess:
         self.spool = FrameSpool(Path(a.dir) / SPOOL_DIR)        # taken in the loop, not yet recorded
         self.mgr = ManagerProcess(a, own=False)     # its socket, the recorder, the 'listening' flag
         self.mgr.rec.batch = REPLAY_BATCH   # nothing waits on the socket while the recorder writes
+        # Own frames are stamped as sent, received ones as received (by the kernel on SocketCAN):
+        # each batch in time order.
+        self.mgr.rec.sort = True
         self.bench = BenchProcess(a, shared=self.mgr.bus)
         self.bench.idle = self.idle
         self.bench.take = self.take
         self.bench.receive = self._dispatch_safely
         self.bench.spin, self.bench.spin_yield = SPIN_SHORT, False
         self._bench_reads = frozenset(self.mgr.codec[n].frame_id for n in BENCH_READS)
+        self._followed = frozenset((self.mgr._meas_id, self.mgr._bsts.frame_id))   # what moves the schedule
         # The frames this process sends are logged and dispatched as they are sent (a kernel echo
         # would cost a receive and a Message each: measured, about 8 us a frame).
         self._keep_own = self._spool_own
@@ -103,8 +111,10 @@ class BenchLoggerProcess:
             b.extra_stages["idle_dispatch"] = self.idle_s
             b.extra_stats = {"realtime": self.realtime, "logger": self.logger_record,
                              **({"gc": gc_record} if gc_record else {})}
-            b._finish(code, k, time.perf_counter() - t0)
-            self._end(code, time.perf_counter() - t0)
+            try:
+                b._finish(code, k, time.perf_counter() - t0)
+            finally:
+                self._end(code, time.perf_counter() - t0)
         return EXIT_WRITE_ERROR if self.write_error else code
 
     def _start(self) -> int:
@@ -138,8 +148,10 @@ class BenchLoggerProcess:
         """No start: the bench says SAFE, the manager closes the trace; both write their results."""
         b = self.bench
         b.node.go_safe(BenchFault.STOPPED)
-        b._finish(code, 0, 0.0)
-        self._end(code, 0.0)
+        try:
+            b._finish(code, 0, 0.0)
+        finally:
+            self._end(code, 0.0)
         return code
 
     def _sent(self, send):
@@ -147,8 +159,10 @@ class BenchLoggerProcess:
         def sent(msg: can.Message, timeout: float | None = None) -> None:
             send(msg, timeout)
             self._keep_own(msg)
-            self.mgr.follow(msg)
-            if msg.arbitration_id in self._bench_reads:     # the manager's references for the bench
+            aid = msg.arbitration_id
+            if aid in self._followed:                       # the bench's measurement and status
+                self.mgr.follow(msg)
+            elif aid in self._bench_reads:                  # the manager's references for the bench
                 self.bench.handle(msg)
         return sent
 
@@ -166,10 +180,9 @@ class BenchLoggerProcess:
         self.mgr.rec.record(m)
 
     def dispatch(self, msg: can.Message) -> None:
-        """A frame off the shared socket: spooled for the trace, followed by the manager, handled by
-        the bench if it reads it (the manager's references come back to it as on a real bus)."""
+        """A frame off the shared socket (never one of this process's: no echoes): spooled for the
+        trace, handled by the bench if it reads it."""
         self.spool.append(msg)
-        self.mgr.follow(msg)            # the bench's own end state: the bench knows it already
         if msg.arbitration_id in self._bench_reads:
             self.bench.handle(msg)
 
@@ -216,22 +229,35 @@ class BenchLoggerProcess:
             print(f"node bench+manager: {self.write_error}", file=sys.stderr)
 
     def _end(self, code: int, wall_s: float) -> None:
-        """After the bench's last sample: the manager records the last frames and closes the trace."""
+        """After the bench's last sample: the frames still in flight into the spool (until the peers
+        have said their last), then the trace written from the spool, then closed. The supervisor
+        waits while ``node-manager.writing`` exists."""
         m = self.mgr
-        t = time.perf_counter()
+        marker = m.dir / WRITING
+        with contextlib.suppress(OSError):
+            marker.touch()
+        t, replayed = time.perf_counter(), 0
         try:
+            with contextlib.suppress(Exception):
+                m.bus.flush_tx_buffer()         # what waits for a slow receiver goes out first
+            if self.write_error is None:
+                m._drain_final(keep=self._dispatch_safely, peers=("target",))     # the bench: done, here
             for msgs in self.spool.replay(REPLAY_BATCH):
                 for msg in msgs:
                     m.rec.record(msg)
+                replayed += len(msgs)
             self._keep_own = self._record_own
             self.logger_record["trace_written_after_s"] = time.perf_counter() - t
-            if not self.write_error:
-                m._drain_final()
         except (OutputError, OSError) as exc:
             self.write_error = self.write_error or str(exc)
+            m.rec.unwritten += max(0, len(self.spool) - replayed - m.rec.pending)     # counted, not written
             self.spool.discard()
             self._keep_own = self._record_own
         m.stats_extra = {"logger": self.logger_record}
         if self.write_error:
             m.stats_extra["write_error"] = self.write_error
-        m._finish(EXIT_WRITE_ERROR if self.write_error else code, wall_s)
+        try:
+            m._finish(EXIT_WRITE_ERROR if self.write_error else code, wall_s)
+        finally:
+            with contextlib.suppress(OSError):
+                marker.unlink()

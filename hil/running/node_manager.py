@@ -201,26 +201,27 @@ class ManagerProcess(NodeProcess):
             done = False
         return EXIT_DONE if done else EXIT_PEER_LOST
 
-    def _drain_final(self) -> None:
+    def _drain_final(self, keep=None, peers: tuple[str, ...] = ("bench", "target")) -> None:
         """Record until the bench and the target have said their last frame, then until the bus
         has been quiet for 0.2 s. A peer has said its last when its results file is written (after
         its last send), when its process has exited, or (a node started by hand) 1 s after the
         end; at most 30 s in all."""
         t0 = time.monotonic()
         while time.monotonic() - t0 < 30.0 and not self.stopped:
-            if all(self._peer_done(r, time.monotonic() - t0) for r in ("bench", "target")):
+            if all(self._peer_done(r, time.monotonic() - t0) for r in peers):
                 break
             msg = self.bus.recv(0.02)
             if msg is not None:
-                self.rec.record(msg)
-        self._drain_quiet(0.2, 2.0)
+                (keep or self.rec.record)(msg)
+        self._drain_quiet(0.2, 2.0, keep)
 
-    def _drain_quiet(self, quiet: float, most: float) -> None:
-        """Record until the bus has been quiet for ``quiet`` s (at most ``most`` s: other traffic
-        on the bus must not keep the logger open)."""
+    def _drain_quiet(self, quiet: float, most: float, keep=None) -> None:
+        """Record (or ``keep``) until the bus has been quiet for ``quiet`` s (at most ``most`` s:
+        other traffic on the bus must not keep the logger open)."""
+        keep = keep or self.rec.record
         end = time.monotonic() + most
         while not self.stopped and time.monotonic() < end and (msg := self.bus.recv(quiet)) is not None:
-            self.rec.record(msg)
+            keep(msg)
 
     def _peer_done(self, role: str, waited: float) -> bool:
         if handoff.stats_path(self.dir, role).exists():

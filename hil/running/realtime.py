@@ -1,8 +1,10 @@
 """What a node process of a wall-clock run asks of the OS to keep the board's rate.
 
 - **CPU affinity**: each node on its own core (``--cpus``; by default the bench process on the
-  first allowed core and the target on the next), so that the two busy processes do not share
-  one and the scheduler does not move them about.
+  highest allowed core and the target on the next one down), so that the two busy processes do
+  not share one and the scheduler does not move them about.
+- **Polling** (``--wait``): a process with a core of its own polls its socket instead of sleeping
+  in it (:func:`waits`).
 - **SCHED_FIFO** (``--realtime``): the node runs before every ordinary process on its core and its
   sleeps end without the 50 us timer slack of SCHED_OTHER. It needs root, CAP_SYS_NICE or an
   ``rtprio`` limit (``/etc/security/limits.conf``); where the OS refuses, the node says so and runs

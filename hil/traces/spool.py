@@ -5,8 +5,9 @@ than any period's slack on the wall clock, and, in a thread, it holds the interp
 loop needs. :class:`FrameSpool` costs about a microsecond and a half a frame: each frame's time
 stamp, ID, flags and payload go into a preallocated chunk of :data:`CHUNK` frames in memory; a
 full chunk is written to ``DIR/spool-NNNNN.npy`` by a helper thread (the write releases the
-interpreter; measured: no append waits on it) and its memory freed, so memory stays flat at two
-chunks however long the run. :meth:`replay` gives the frames back as python-can Messages, in
+interpreter; measured: no append waits on it) and its memory serves again, so memory stays at
+two chunks however long the run (a third is made, in the loop, only if the disk falls a whole
+chunk behind). :meth:`replay` gives the frames back as python-can Messages, in
 order, for the recorder after the loop. A process killed outright leaves the chunks written so
 far (numpy ``.npy`` files of :data:`DTYPE`); the chunk in memory is lost with it, and the run
 says its logger's results are missing.
@@ -101,6 +102,8 @@ class FrameSpool:
             except OSError as exc:
                 exc.filename = exc.filename or str(path)
                 self._failed[path] = chunk      # kept in memory for the replay (not reused)
+                with contextlib.suppress(OSError):
+                    path.unlink()               # the partial file: its blocks back to a full disk
                 self._error = exc
                 continue
             self._spare = chunk         # written: its memory serves again
