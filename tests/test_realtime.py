@@ -219,7 +219,9 @@ def test_interrupted_wall_clock_rig_keeps_every_frame(tmp_path):
     out, err = p.communicate(timeout=90)
     assert p.returncode == 130 and "Traceback" not in out + err, (p.returncode, out[-1500:], err[-1500:])
     m = json.loads((tmp_path / "metrics.json").read_text())
-    assert m["ended"] == "interrupted" and m["frame_loss"]["complete"] is True, m["frame_loss"]
+    loss = m["frame_loss"]
+    assert m["ended"] == "interrupted" and loss["complete"] is True, (loss["lost"], loss.get("unknown"),
+                                                                      m["nodes"]["exit_codes"])
     assert len(list(read_frames(tmp_path / "trace.blf"))) == m["nodes"]["recorder"]["frames"] > 1000
     assert not (tmp_path / "node-manager-spool").exists()
 

@@ -18,14 +18,16 @@ blocks on it: frames a receiver cannot take yet wait in a per-receiver backlog, 
 are flushed on every later send and receive call (and while waiting in ``recv``). Only a
 receiver that stops reading for good loses frames: past ``backlog_limit`` frames (100 000)
 its oldest are dropped and counted in ``dropped``, as SocketCAN drops for a socket that does
-not read, instead of freezing the bus. A peer that has gone away (its socket file refuses)
-is removed.
+not read, instead of freezing the bus; so are the frames a peer that has gone away did not take,
+and those still waiting when the bus shuts down after 2 s of trying (logged as a warning). A
+peer that has gone away (its socket file refuses) is removed.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import logging
 import os
 import select
 import socket
@@ -39,6 +41,7 @@ from typing import Any
 from can import BusABC, CanInitializationError, CanOperationError, Message
 
 # timestamp (sender, f64), arbitration id (u32), flags (u8), dlc (u8), length (u8), data
+_log = logging.getLogger("can.hil_uds")
 _HDR = struct.Struct("<dIBBB")
 _AID = struct.Struct("<I")     # the arbitration id, at offset 8 (the flags at 12)
 _EXT, _FD, _BRS, _ESI, _RTR, _ERR = 1, 2, 4, 8, 16, 32
@@ -162,7 +165,8 @@ class UdsBus(BusABC):
                     q.popleft()
             except BlockingIOError:
                 continue
-            except OSError:                    # the peer has gone away
+            except OSError:                    # the peer has gone away: what it did not take is dropped
+                self.dropped += len(q)
                 q.clear()
             if not q:
                 del self._backlog[peer]
@@ -244,6 +248,11 @@ class UdsBus(BusABC):
     def shutdown(self) -> None:
         with contextlib.suppress(Exception):
             self.flush_tx_buffer()
+        left = sum(len(q) for q in self._backlog.values())
+        if left:        # receivers that did not read for 2 s: counted, and said
+            self.dropped += left
+            _log.warning("hil_uds %s: %d frames not delivered at shutdown (receivers not reading)",
+                         self.channel, left)
         super().shutdown()
         with contextlib.suppress(OSError):
             self._sock.close()

@@ -238,8 +238,8 @@ class BenchLoggerProcess:
             marker.touch()
         t, replayed = time.perf_counter(), 0
         try:
-            with contextlib.suppress(Exception):
-                m.bus.flush_tx_buffer()         # what waits for a slow receiver goes out first
+            # (no flush_tx_buffer here: it does not read, and a target flushing its own backlog to
+            # this socket at the same time would wait for it in vain; the drain reads and flushes)
             if self.write_error is None:
                 m._drain_final(keep=self._dispatch_safely, peers=("target",))     # the bench: done, here
             for msgs in self.spool.replay(REPLAY_BATCH):

@@ -202,12 +202,12 @@ class ManagerProcess(NodeProcess):
         return EXIT_DONE if done else EXIT_PEER_LOST
 
     def _drain_final(self, keep=None, peers: tuple[str, ...] = ("bench", "target")) -> None:
-        """Record until the bench and the target have said their last frame, then until the bus
-        has been quiet for 0.2 s. A peer has said its last when its results file is written (after
-        its last send), when its process has exited, or (a node started by hand) 1 s after the
-        end; at most 30 s in all."""
+        """Record until the bench and the target have said their last frame (:meth:`_peer_done`),
+        then until the bus has been quiet for 0.2 s; at most 30 s in all, 5 s once stopped
+        (SIGTERM / Ctrl-C: the others are stopping too, and the frames they have sent still belong
+        in the trace)."""
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 30.0 and not self.stopped:
+        while time.monotonic() - t0 < (5.0 if self.stopped else 30.0):
             if all(self._peer_done(r, time.monotonic() - t0) for r in peers):
                 break
             msg = self.bus.recv(0.02)
@@ -217,17 +217,21 @@ class ManagerProcess(NodeProcess):
 
     def _drain_quiet(self, quiet: float, most: float, keep=None) -> None:
         """Record (or ``keep``) until the bus has been quiet for ``quiet`` s (at most ``most`` s:
-        other traffic on the bus must not keep the logger open)."""
+        other traffic on the bus must not keep the logger open; stopped or not: a frame already
+        sent is kept)."""
         keep = keep or self.rec.record
         end = time.monotonic() + most
-        while not self.stopped and time.monotonic() < end and (msg := self.bus.recv(quiet)) is not None:
+        while time.monotonic() < end and (msg := self.bus.recv(quiet)) is not None:
             keep(msg)
 
     def _peer_done(self, role: str, waited: float) -> bool:
-        if handoff.stats_path(self.dir, role).exists():
-            return True
+        """Whether a peer has said its last: its process has exited (its bus flushes what a slow
+        receiver had not taken yet as it shuts down, after its results file is written); a node
+        started by hand, once its results file is written or 1 s after the end."""
         pid = self.peer_pid(role)
-        return waited > 1.0 if pid is None else not process_alive(pid)
+        if pid is not None:
+            return not process_alive(pid)
+        return handoff.stats_path(self.dir, role).exists() or waited > 1.0
 
     def _finish(self, code: int, wall_s: float) -> None:
         self.man.finish(max(self.k_seen, 0), aborted=code != EXIT_DONE)
