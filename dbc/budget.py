@@ -199,9 +199,13 @@ class Budget:
 
 def budget(layout: CanLayout, lengths: dict[str, tuple[int, int]], f_s: float, *, task_time: float,
            telemetry_every: int, truth_every: int, logging: str = "channel", ref_rate: float = 10.0,
-           param_rate: float = 0.0, wall: bool = False) -> Budget:
+           param_rate: float = 0.0, wall: bool = False, xcp_dto_rate: float = 0.0,
+           xcp_cmd_rate: float = 0.0, xcp_fd: bool = True) -> Budget:
     """The budget of ``layout`` at ``f_s``; ``lengths``: message -> (frame ID, payload bytes)
-    (from the DBC); ``ref_rate``: HIL_Ref frames per second at the busiest (1 kHz in a ramp)."""
+    (from the DBC); ``ref_rate``: HIL_Ref frames per second at the busiest (1 kHz in a ramp);
+    ``xcp_dto_rate``, ``xcp_cmd_rate``: what XCP may send (the DTOs the slave lets DAQ send, the
+    commands a master sends, each answered), 0 without XCP; ``xcp_fd``: XCP in CAN FD frames
+    (64 bytes at worst, with BRS), else classic 8-byte frames (at the nominal rate)."""
     rates = {layout.meas: f_s, "TGT_Pwm": f_s, "TGT_Telemetry": f_s / telemetry_every,
              "BENCH_Truth": f_s / truth_every, "HIL_Ref": ref_rate, "HIL_Param": param_rate,
              "BENCH_Status": 1 / STATUS_PERIOD, "TGT_Status": 1 / STATUS_PERIOD,
@@ -210,24 +214,31 @@ def budget(layout: CanLayout, lengths: dict[str, tuple[int, int]], f_s: float, *
         rates["BENCH_Aux"] = f_s / max(1, round(layout.aux_period * f_s))
     if wall:
         rates["BENCH_Timing"] = 1 / STATUS_PERIOD
+    if xcp_dto_rate or xcp_cmd_rate:
+        rates["XCP_Cmd"] = xcp_cmd_rate
+        rates["XCP_Res"] = xcp_dto_rate + xcp_cmd_rate
     chans = {c.name: ChannelBudget(c.name, c.rates(), c.transceiver, T_s=1.0 / f_s) for c in layout.channels}
     for msg, rate in rates.items():
         if rate <= 0 or not layout.uses(msg):
             continue
         ch = layout.channel(layout.channel_of(msg, logging))
         fid, n = lengths[msg]
-        t = frame_time(n, True, ch.nominal_bitrate, ch.data_bitrate, stuffing=True, brs=True)
+        fd = True
+        if msg.startswith("XCP_"):      # the longest frame the XCP slave or master sends
+            fd, n = xcp_fd, 64 if xcp_fd else 8
+        t = frame_time(n, fd, ch.nominal_bitrate, ch.data_bitrate, stuffing=True, brs=fd)
         chans[ch.name].frames.append(FrameLoad(msg, fid, ch.name, n, t, rate, msg in (layout.meas, *HOT)))
     return Budget(layout, f_s, task_time, logging, list(chans.values()))
 
 
 def fitting_every(layout: CanLayout, lengths: dict[str, tuple[int, int]], f_s: float, *, task_time: float,
-                  logging: str = "channel", ref_rate: float = 10.0) -> int:
+                  logging: str = "channel", ref_rate: float = 10.0, **xcp: Any) -> int:
     """The smallest decimation of telemetry and truth (the same for both, so that their samples
-    meet) that keeps every channel's total load under :data:`TOTAL_LIMIT` (1000 if none does)."""
+    meet) that keeps every channel's total load under :data:`TOTAL_LIMIT` (1000 if none does),
+    with XCP's reservation (``xcp``: :func:`budget`'s ``xcp_*`` arguments) if any."""
     def fits(every: int) -> bool:
         b = budget(layout, lengths, f_s, task_time=task_time, telemetry_every=every, truth_every=every,
-                   logging=logging, ref_rate=ref_rate)
+                   logging=logging, ref_rate=ref_rate, **xcp)
         return all(c.total_load <= TOTAL_LIMIT for c in b.channels)
     if not fits(1000):      # the other frames alone overload a channel: no decimation helps
         return 1000

@@ -18,7 +18,10 @@ with their stuff bits) is about 34 bits, so two frames take 68 us at 1 Mbit/s be
 a board with two CAN controllers would; the DS1104 layout at 4 kHz needs one. Telemetry and
 ground truth go on separate measurement channels (``logging = "channel"``, as real rigs log
 on their own bus; at 10 kHz the truth, which a real bench does not have, on a channel of its
-own) or decimated on the control channels (``logging = "decimated"``).
+own) or decimated on the control channels (``logging = "decimated"``). XCP (``XCP_Cmd``,
+``XCP_Res``) goes where the manager's frames go, the measurement channel a calibration tool
+would be plugged into; at 10 kHz that channel is full, and the DS1103 layout gives XCP a
+calibration channel of its own.
 """
 
 from __future__ import annotations
@@ -101,6 +104,7 @@ class CanLayout:
 _A5 = CanChannel("A", 1e6, 5e6, ISO_5M)
 _L8 = CanChannel("L", 1e6, 8e6, SIC_8M)
 _T8 = CanChannel("T", 1e6, 8e6, SIC_8M)
+_X8 = CanChannel("X", 1e6, 8e6, SIC_8M)
 
 LAYOUTS: dict[str, CanLayout] = {
     "rig-2025": CanLayout(
@@ -113,16 +117,18 @@ LAYOUTS: dict[str, CanLayout] = {
         "the HGO bench at 4 kHz: the 8-byte BENCH_Adc and the 12-byte TGT_Pwm on one control channel at "
         "1/5 Mbit/s, BENCH_Aux (torque, DC link, state) at 1 kHz, telemetry and truth, and the manager's frames, on a "
         "measurement channel at 1/8 Mbit/s",
-        route={"HIL_Ref": "L", "HIL_Param": "L", "HIL_Status": "L"},
+        route={"HIL_Ref": "L", "HIL_Param": "L", "HIL_Status": "L", "XCP_Cmd": "L", "XCP_Res": "L"},
         logging_route={"TGT_Telemetry": "L", "BENCH_Truth": "L"}, aux_period=1e-3),
     "ds1103-fd5-2ch": CanLayout(
-        "ds1103-fd5-2ch", "BENCH_Adc", (_A5, CanChannel("B", 1e6, 5e6, ISO_5M), _L8, _T8),
+        "ds1103-fd5-2ch", "BENCH_Adc", (_A5, CanChannel("B", 1e6, 5e6, ISO_5M), _L8, _T8, _X8),
         "the ECKF bench at 10 kHz: bench -> target on channel A (BENCH_Adc every sample, BENCH_Aux at 1 kHz), "
         "target -> bench on channel B (TGT_Pwm), both at 1/5 Mbit/s; telemetry "
         "and the manager's frames on a measurement channel L, the ground truth on its own channel T (the "
-        "simulator's), both at 1/8 Mbit/s: every sample at 10 kHz",
+        "simulator's), both at 1/8 Mbit/s: every sample at 10 kHz; XCP on a calibration channel X of its own at "
+        "1/8 Mbit/s (channel L has no room left for it at 10 kHz)",
         route={"TGT_Pwm": "B", "TGT_Status": "B", "TGT_Telemetry": "B", "HIL_Ref": "L", "HIL_Param": "L",
-               "HIL_Status": "L"}, logging_route={"TGT_Telemetry": "L", "BENCH_Truth": "T"},
+               "HIL_Status": "L", "XCP_Cmd": "X", "XCP_Res": "X"},
+        logging_route={"TGT_Telemetry": "L", "BENCH_Truth": "T"},
         aux_period=1e-3),
 }
 

@@ -34,6 +34,7 @@ from dbc.node import BusNode, template
 from dbc.protocol import BenchState, HilRef, ParamNode, TargetFault
 from firmware_model.app import FAULT, SAFE, TargetApplication
 from firmware_model.task_timing import TimingHistogram
+from firmware_model.xcp.on_can import XcpOnCan
 
 _BENCH_ENDED = (BenchState.SAFE, BenchState.FAULT, BenchState.DONE)
 
@@ -71,6 +72,9 @@ class TargetNode(BusNode):
         #: The frame IDs :meth:`handle` acts on (for the bus's acceptance filter).
         self.rx_ids: tuple[int, ...] = (self._id_meas, self._id_ref, self._id_param, self._id_hil_sts,
                                         self._id_bench_sts) + ((self._id_aux,) if self.compact else ())
+        #: the XCP slave (firmware_model.xcp, :meth:`attach_xcp`), None without [xcp]
+        self.xcp: XcpOnCan | None = None
+        self._id_xcp = -1
         self._protect_pwm = Protector(pwm.frame_id, pwm.length).protect
         self._rx_meas = self.rx[meas].check
         self.meas_timeout = meas_timeout
@@ -88,6 +92,12 @@ class TargetNode(BusNode):
         self.seq_errors = 0
         self.samples = 0
 
+    def attach_xcp(self, xcp: XcpOnCan) -> None:
+        """Serve XCP: its commands are handled as they come, its DTOs sent after each task."""
+        self.xcp = xcp
+        self._id_xcp = xcp.cmd_id
+        self.rx_ids += (xcp.cmd_id,)
+
     def send_status(self, k: int | None = None) -> None:
         """A heartbeat now (at start-up, before any measurement, and at the end)."""
         k = max(self.k if k is None else k, 0)
@@ -102,7 +112,7 @@ class TargetNode(BusNode):
                 "estimator_divergences": {e.name: n for e, n in zip(app.estimators, app.divergences,
                                                                        strict=True)},
                 "plugins": {e.name: e.report() for e in app.estimators if hasattr(e, "report")},
-                "rx": self.rx_stats()}
+                "rx": self.rx_stats(), **({"xcp": self.xcp.stats()} if self.xcp is not None else {})}
 
     def tick(self, k: int) -> None:
         """The board's sample timer of sample k (lockstep): count a missing measurement, watch
@@ -136,6 +146,9 @@ class TargetNode(BusNode):
 
     def handle(self, msg: can.Message) -> None:
         if msg.arbitration_id == self._id_meas:
+            if self.xcp is not None and self.xcp.hold and self.xcp.holding():
+                self.xcp.held.append(msg)       # the task waits for the master to start DAQ
+                return
             if self._rx_meas(msg.data):
                 try:
                     self._on_meas(msg)
@@ -144,9 +157,21 @@ class TargetNode(BusNode):
         else:
             BusNode.handle(self, msg)
 
+    def release_held(self) -> None:
+        """The measurements kept while the task waited for the XCP master, once the hold is over."""
+        x = self.xcp
+        if x is not None and x.held and not x.holding():
+            held, x.held = x.held, []
+            for m in held:
+                self.handle(m)
+
     def on_other(self, msg: can.Message) -> None:
         aid = msg.arbitration_id
-        if aid == self._id_aux:
+        if aid == self._id_xcp:
+            self.xcp.on_command(msg)       # type: ignore[union-attr]
+            if self.xcp.held:              # type: ignore[union-attr]
+                self.release_held()
+        elif aid == self._id_aux:
             if self._rx_aux(msg.data):
                 f = self._aux.decode(msg.data)
                 self.torque_count, self.vdc_count = f.Aux_TorqueAdc, f.Aux_VdcAdc
@@ -216,3 +241,5 @@ class TargetNode(BusNode):
             self.bus.send(t)
         if k % self.status_every == 0:
             self.heartbeat(ts, k, app.state, app.fault)
+        if self.xcp is not None:
+            self.xcp.after_task(k, ts)

@@ -364,6 +364,12 @@ BAD_ARGS = [
     (["vcan", "up", "bad name"], "interface name 'bad name'"),
     (["vcan", "sideways"], "argument action: invalid choice: 'sideways'"),
     (["list", "extra"], "unrecognized arguments: extra"),
+    (["a2l", "nosuchpreset"], "'nosuchpreset' is neither an experiment file nor a preset"),
+    (["a2l", "eckf_table2_150"], "a sweep; give one of its variants"),
+    (["a2l", PRESET, "-o", "{file}/x.a2l"], "cannot write {file}/x.a2l"),
+    (["a2l", "{tmp}/badxcp.toml"], "[xcp] dto_rate"),
+    (["rig", "{tmp}/hold.toml", "--clock", "wall"], "[xcp] hold: only in lockstep"),
+    (["target", "{tmp}/hold.toml", "--bus", "hil_uds:x", "--clock", "wall"], "[xcp] hold: only in lockstep"),
 ]
 
 
@@ -372,6 +378,10 @@ def test_bad_arguments(runs, tmp_path, capsys, args, fragment):
     (tmp_path / "file").write_text("not a directory\n")
     (tmp_path / "dir").mkdir()
     (tmp_path / "out.csv").mkdir()
+    preset = (Path(__file__).resolve().parents[1] / "experiments" / "hgo_fig3_4_xcp.toml").read_text()
+    on = "[xcp]\nenabled = true"
+    (tmp_path / "hold.toml").write_text(preset.replace(on, on + "\nhold = true"))
+    (tmp_path / "badxcp.toml").write_text(preset.replace(on, on + "\ndto_rate = -1"))
     subs = {"{tmp}": str(tmp_path), "{file}": str(tmp_path / "file"), "{dir}": str(tmp_path / "dir"),
             "{csvdir}": str(tmp_path / "out.csv"),
             "{blf}": str(runs["blf"] / "trace.blf"), "{run}": str(runs["blf"])}

@@ -33,6 +33,8 @@ def test_dbc_is_can_fd_with_stated_bitrates(db, codec):
         assert m.is_fd, m.name
         assert not m.is_extended_frame, m.name
         assert m.length in (8, 12, 16, 24, 32, 48, 64), m.name   # valid CAN FD DLC lengths
+        if m.name.startswith("XCP_"):
+            continue        # ASAM XCP's packets: its own framing (a packet identifier first), no Seq or CRC
         assert m.signals[0].name.endswith("Seq"), f"{m.name}: first signal must be the sequence counter"
         assert m.signals[0].length == (8 if m.name == "BENCH_Adc" else 16), m.name   # the short hot-path Seq
 

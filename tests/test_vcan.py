@@ -219,3 +219,14 @@ def test_wall_clock_rig_on_vcan0_with_kernel_filters(tmp_path):
     ids = [f.arbitration_id for f in read_frames(r.trace)]
     got = m["nodes"]["target"]["frames_received"]
     assert 0 < got <= sum(i in reads for i in ids) < ids.count(codec["BENCH_Truth"].frame_id) + got
+
+
+def test_pyxcp_session_over_socketcan_against_hil_rig(tmp_path):
+    """The example session with the shipped pyxcp config (SocketCAN vcan0, its defaults) against
+    ``hil rig --bus socketcan:vcan0`` in lockstep, held until the master starts DAQ."""
+    from test_xcp_clients import _preset_with_xcp, run_example_session
+    s, m = run_example_session(_preset_with_xcp(hold=True), tmp_path, "socketcan:vcan0", "lockstep", {}, 1.3)
+    d = s["daq"]
+    assert s["epk"]["a2l"] == s["epk"]["target"] and s["theta_written"] == 5000.0
+    assert d["samples"] >= 1000 and d["k_first"] == 0 and d["k_steps"] == [4] and d["ts_steps_ns"] == [1_000_000]
+    assert m["xcp"]["writes_log"][0]["name"] == "hgo.theta" and m["ended"] == "completed"

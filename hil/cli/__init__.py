@@ -6,6 +6,7 @@
     hil target EXPERIMENT --bus SPEC                          (only the virtual target)
     hil list
     hil budget EXPERIMENT [--layout NAME] [--logging channel|decimated]
+    hil a2l EXPERIMENT [-o FILE]
     hil decode TRACE [--dbc FILE] [--limit N] [--id NAME]
 
 Errors in the user's input print one message and exit with status 2 (1 for a failed run),
@@ -20,7 +21,7 @@ import argparse
 import sys
 
 from dbc.codec import DbcError
-from hil.cli import budget, decode, list_, plot, replay, report, rig, run, target, vcan
+from hil.cli import a2l, budget, decode, list_, plot, replay, report, rig, run, target, vcan
 from hil.errors import HilError
 
 
@@ -37,7 +38,8 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     for add in (run.add_parser, rig.add_parser, rig.add_bench_parser, target.add_parser, report.add_parser,
                 report.add_compare_parser, plot.add_parser,
-                replay.add_parser, vcan.add_parser, list_.add_parser, decode.add_parser, budget.add_parser):
+                replay.add_parser, vcan.add_parser, list_.add_parser, decode.add_parser, budget.add_parser,
+                a2l.add_parser):
         add(sub)
     return p
 

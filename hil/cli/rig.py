@@ -83,6 +83,10 @@ def cmd_rig(a: argparse.Namespace) -> int:
     parse_bus(a.bus)
     exp = load_single_run(a)
     out = check_run_args(a, exp)       # run_rig checks that the bus opens before it writes anything
+    x = exp.config["xcp"]
+    if x["enabled"] and x["hold"] and "target" in a.roles and a.clock == "lockstep":
+        print(f"hil rig: {exp.name}: [xcp] hold: the first task waits for an XCP master to start DAQ (XCP_Cmd "
+              f"0x720 on {a.bus}; at most {x['hold_timeout']:g} s)", file=sys.stderr, flush=True)
     if "target" not in a.roles:
         print(f"hil bench: {exp.name} on {a.bus} ({a.clock}): waiting for a target's TGT_Status heartbeat "
               f"(docs/protocol.md)", file=sys.stderr, flush=True)
@@ -95,12 +99,13 @@ def cmd_rig(a: argparse.Namespace) -> int:
     m = res.metrics
     print(f"{exp.name} on {a.bus} ({a.clock}): {m['samples']} samples, {m['sim_time_s']:.3f} s simulated in "
           f"{m['wall_time_s']:.2f} s (real-time factor {m['real_time_factor'] or 0:.2f}), ended: {m['ended']}")
+    from hil.results import xcp
     from hil.results.wallclock import summary_lines
-    for line in summary_lines(m):
+    for line in summary_lines(m) + xcp.summary_lines(m):
         print(line)
     print(f"  exit codes {m['nodes']['exit_codes']}; wrote {res.trace}, {out / 'metrics.json'}")
     sys.stdout.flush()
-    for w in m.get("bus", {}).get("warnings", []):
+    for w in m.get("bus", {}).get("warnings", []) + xcp.warnings(m):
         print(f"  warning: {w}", file=sys.stderr)
     lost = loss_line(m.get("frame_loss", {}))
     if lost:

@@ -77,9 +77,12 @@ def _print_summary(name: str, m: dict[str, Any]) -> None:
         print(f"  loop latency {b.get('latency_us', 0):.1f} us: duties in force {b.get('delay_periods', 1)} "
               f"period(s) after their sample; {nodes.get('pwm_deferred', 0)} of {m['samples']} came after their "
               f"PWM update")
+    from hil.results import xcp
+    for line in xcp.summary_lines(m):
+        print(line)
     sys.stdout.flush()
     from hil.results.report import plugin_warnings
-    for w in bus["warnings"] + plugin_warnings(m):
+    for w in bus["warnings"] + plugin_warnings(m) + xcp.warnings(m):
         print(f"  warning: {w}", file=sys.stderr)
     sys.stderr.flush()
 

@@ -41,6 +41,9 @@ def cmd_target(a: argparse.Namespace) -> int:
     from hil.running.plan import RunPlan
     interface, channel = parse_bus(a.bus)
     exp = load_single_run(a)
+    if a.clock == "wall":
+        from hil.running.multiproc import check_no_hold
+        check_no_hold(exp)
     RunPlan.of(exp, emulated=False)         # a configuration the target refuses: an error now
     check_bus_opens(a.bus, interface, channel)
     out = check_out_dir(a.out or Path("runs") / f"{exp.name}-target", "--out" if a.out else "output directory")
@@ -64,6 +67,9 @@ def cmd_target(a: argparse.Namespace) -> int:
             raise HilError(f"--cpu {a.cpu}: not a CPU number") from None
         for msg in target.realtime["messages"]:
             print(f"hil target: {msg}", file=sys.stderr)
+    if exp.config["xcp"]["enabled"] and exp.config["xcp"]["hold"]:
+        print(f"hil target: [xcp] hold: the first task waits for an XCP master to start DAQ (at most "
+              f"{exp.config['xcp']['hold_timeout']:g} s)", file=sys.stderr)
     print(f"hil target: {exp.name} ({exp.board}) on {a.bus} ({a.clock}): waiting for the bench", file=sys.stderr,
           flush=True)
     code = target.run()

@@ -37,7 +37,7 @@ def resolve_can(cfg: dict[str, Any]) -> None:
     t, b = cfg["target"], cfg["bench"]
     if t["telemetry_every"] is BOARD_DEFAULT or b["truth_every"] is BOARD_DEFAULT:
         every = fitting_every(get_layout(c["layout"]), frame_lengths(), board.f_s, task_time=c["task_time"],
-                              logging=c["logging"], ref_rate=RAMP_REF_RATE)
+                              logging=c["logging"], ref_rate=RAMP_REF_RATE, **xcp_rates(cfg))
         if t["telemetry_every"] is BOARD_DEFAULT:
             t["telemetry_every"] = every
         if b["truth_every"] is BOARD_DEFAULT:
@@ -53,4 +53,13 @@ def run_budget(cfg: dict[str, Any], ramps: bool, wall: bool = False, layout: Can
     c = cfg["can"]
     return budget(layout or get_layout(c["layout"]), frame_lengths(), board.f_s, task_time=c["task_time"],
                   telemetry_every=cfg["target"]["telemetry_every"], truth_every=cfg["bench"]["truth_every"],
-                  logging=c["logging"], ref_rate=RAMP_REF_RATE if ramps else REF_RATE, wall=wall)
+                  logging=c["logging"], ref_rate=RAMP_REF_RATE if ramps else REF_RATE, wall=wall,
+                  **xcp_rates(cfg))
+
+
+def xcp_rates(cfg: dict[str, Any]) -> dict[str, float]:
+    """The XCP traffic the budget reserves (``[xcp]``): none when XCP is off."""
+    x = cfg.get("xcp", {})
+    if not x.get("enabled"):
+        return {}
+    return {"xcp_dto_rate": float(x["dto_rate"]), "xcp_cmd_rate": float(x["cmd_rate"]), "xcp_fd": bool(x["fd"])}

@@ -132,6 +132,14 @@ SCHEMA: dict[str, Any] = {
         "wire_time": (Bool(), True),
         "task_time": (Num(0.0, 0.01), BOARD_DEFAULT),
     },
+    "xcp": {    # the target's XCP-on-CAN slave (firmware_model.xcp); see docs/xcp.md
+        "enabled": (Bool(), False),
+        "fd": (Bool(), True),                       # CAN FD frames with BRS, MAX_CTO = MAX_DTO = 64 (false: classic, 8)
+        "dto_rate": (Num(0.0, 1e6), 1000.0),        # DTOs per second the budget reserves, the most DAQ may send
+        "cmd_rate": (Num(0.0, 1e5), 100.0),         # commands per second the budget reserves (each answered)
+        "hold": (Bool(), False),                    # lockstep: the run waits for the master to start DAQ
+        "hold_timeout": (Num(0.1, 3600.0), 60.0),   # s of wall time the hold waits at most
+    },
     "sensors": {
         "current_gain": (POS, 1.0), "current_offset": (Num(-10.0, 10.0), 0.0),
         "current_noise": (NONNEG, 0.0),

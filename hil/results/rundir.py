@@ -136,6 +136,7 @@ def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tra
         "nodes": rec.nodes,
         **rec.extra,
     }
+    _xcp(out, plan, rec, m)
     run = {
         "experiment": exp.to_dict(),
         "source": exp.source,
@@ -164,6 +165,19 @@ def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tra
     if sig_error and rec.ended != "write_error":    # (a run stopped by a write error says that first)
         raise OutputError(f"writing the signals: {sig_error}; the trace and run.json are in {out}")
     return RunResult(out, trace, sig_path, m, run, sig)
+
+
+def _xcp(out: Path, plan: RunPlan, rec: RunRecord, m: dict[str, Any]) -> None:
+    """With [xcp]: the slave's record (accepted writes, errors, DAQ) as ``xcp``, and the A2L beside it."""
+    if not plan.xcp.enabled:
+        return
+    from hil.running.xcp_a2l import a2l_for
+    m["xcp"] = {**(rec.nodes.get("target", {}).pop("xcp", None) or {}), **m.pop("xcp_session", {})}
+    try:
+        (out / "target.a2l").write_text(a2l_for(plan))
+        m["xcp"]["a2l"] = "target.a2l"
+    except OSError as exc:
+        m["xcp"]["a2l_error"] = f"{out / 'target.a2l'}: {exc.strerror or exc}"
 
 
 def _write_metrics(out: Path, m: dict[str, Any]) -> None:

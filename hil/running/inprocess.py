@@ -44,6 +44,7 @@ from hil.running.faults import FaultyBus
 from hil.running.lockstep import FaultHook, Lockstep
 from hil.running.plan import RunPlan
 from hil.running.progress import Progress
+from hil.running.xcp_session import XcpClient, XcpSession
 from hil.traces.recorder import TRACE_FORMATS, TraceRecorder
 
 IN_PROCESS_INTERFACES = ("hil_virtual", "virtual")
@@ -88,13 +89,15 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
                    seed: int | None = None, signals_format: str = "npz",
                    progress: bool = False, dbc_path: str | Path = DBC_PATH,
                    duration: float | None = None, interface: str = "hil_virtual",
-                   figures: bool = False) -> RunResult:
+                   figures: bool = False, xcp_client: XcpClient | None = None) -> RunResult:
     """Run an experiment in one process and write the run directory (with PNG figures if
     ``figures``).
 
     ``interface`` is the python-can interface of the in-process bus: ``hil_virtual``
     (default, :mod:`hil.interfaces.virtual`) or python-can's stock ``virtual``; both give the
-    same trace.
+    same trace. ``xcp_client(bus)``, with ``[xcp] enabled``, runs an XCP master's session in a
+    thread beside the run (:mod:`hil.running.xcp_session`); an exception it raises is raised
+    again once the run's results are written.
     """
     _check_args(interface, trace_format, signals_format)
     if duration is not None:   # a shorter run drops the schedule entries after its end
@@ -110,14 +113,17 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         reserve_run_json(out, exp)
     except OSError as exc:
         raise HilError(f"cannot create the output directory {out}: {exc}") from None
-    return _InProcessRun(plan, codec, out, interface, trace_format).run(
+    if xcp_client is not None and not plan.xcp.enabled:
+        raise HilError(f"{exp.source}: an XCP client needs [xcp] enabled = true")
+    return _InProcessRun(plan, codec, out, interface, trace_format, xcp_client).run(
         signals_format, figures, progress, dbc_path)
 
 
 class _InProcessRun:
     """The buses, nodes and recorder of one in-process run, and its end (results, how it ended)."""
 
-    def __init__(self, plan: RunPlan, codec: RigCodec, out: Path, interface: str, trace_format: str) -> None:
+    def __init__(self, plan: RunPlan, codec: RigCodec, out: Path, interface: str, trace_format: str,
+                 xcp_client: XcpClient | None = None) -> None:
         self.plan, self.codec, self.out = plan, codec, out
         self.interface, self.trace_format = interface, trace_format
         plant, app = nodes.bench(plan), nodes.application(plan)   # a refused configuration: nothing opened
@@ -151,6 +157,14 @@ class _InProcessRun:
         self.target = nodes.target_node(plan, w.get("target", self.target_bus), codec, app,
                                         wire_time=self.wires is not None)
         self._filters()
+        self.xcp = (XcpSession(xcp_client, channel, interface, codec, self.target, [self.target_bus])
+                    if xcp_client is not None else None)
+        if self.xcp is not None and self.wires is not None:
+            self.wires.names[id(self.xcp.bus)] = "xcp master"
+        x = self.target.xcp
+        if x is not None and x.hold and xcp_client is None:
+            # nothing can reach the in-process bus but a session function: no master to wait for
+            x.hold_result = "no master (in one process only an xcp_client session can connect)"
 
     def _filters(self) -> None:
         """Each node's acceptance filter: the frames its handle() acts on (the others, e.g. the
@@ -172,7 +186,9 @@ class _InProcessRun:
     def run(self, signals_format: str, figures: bool, progress: bool, dbc_path: str | Path) -> RunResult:
         plan = self.plan
         hook = FaultHook(self.wrapped, plan.faults, plan.T_s) if self.wrapped else None
-        loop = Lockstep(self.manager, self.bench, self.target, self.recorder.poll, hook)
+        xs = self.xcp
+        loop = Lockstep(self.manager, self.bench, self.target, self.recorder.poll, hook,
+                        inject=xs.inject if xs is not None else None)
         bar = Progress(plan.n, enabled=progress, label=plan.name)
         ended, error = "completed", None
         wall0, cpu0, started = time.perf_counter(), time.process_time(), time.time()
@@ -180,6 +196,11 @@ class _InProcessRun:
         old_term = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
         wires = self.wires
         try:
+            if xs is not None:
+                xs.start()
+                if plan.xcp.hold:
+                    xs.hold(plan.xcp.hold_timeout)
+                    wall0, cpu0 = time.perf_counter(), time.process_time()   # the run, not the wait for a master
             if wires is None:
                 loop.run(plan.n, bar.update)
             else:
@@ -202,6 +223,8 @@ class _InProcessRun:
                 self.manager.finish(loop.k, aborted=ended != "completed")
                 if wires is not None:       # what is still on the wires reaches the trace
                     loop.drain(wires)
+                if xs is not None:          # the master's session to its end, then the port closes
+                    xs.finish(loop.k * plan.T_s, plan.xcp.hold_timeout if ended == "completed" else 1.0)
             except Exception:  # the manager itself may be what crashed
                 pass
             try:
@@ -216,6 +239,8 @@ class _InProcessRun:
         res = write_results(self.out, plan, rec, self.codec, self.trace, self.trace_format, signals_format,
                             figures, dbc_path)
         _raise_for(ended, error, plan.name, loop.k, self.out)
+        if xs is not None and xs.error is not None:
+            raise xs.error
         return res
 
     def _record(self, k: int, ended: str, error: str | None, wall: float, cpu: float, started: float) -> RunRecord:
@@ -230,6 +255,8 @@ class _InProcessRun:
         if self.wires is not None:
             names = {c.frame_id: c.name for c in self.codec.by_name.values()}
             rec.extra["bus_timing"] = bus_timing(self.wires.log(), names, k * self.plan.T_s, self.wires.dropped)
+        if self.xcp is not None:
+            rec.extra["xcp_session"] = self.xcp.stats()
         if self.wrapped:
             rec.extra["faults"] = fault_report(self.plan.faults, self.wrapped, recorder, bench, target,
                                                self.codec, self.plan.T_s, k, self.plan.can.layout.meas)

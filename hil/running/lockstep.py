@@ -65,10 +65,13 @@ class Lockstep:
     """The three nodes and the recorder in one process, one sample at a time."""
 
     def __init__(self, manager: ExperimentManager, bench: BenchNode, target: TargetNode,
-                 recorder_poll: Callable[[], object], hook: FaultHook | None = None) -> None:
+                 recorder_poll: Callable[[], object], hook: FaultHook | None = None,
+                 inject: Callable[[float], object] | None = None) -> None:
         self.manager, self.bench, self.target = manager, bench, target
         self.recorder_poll = recorder_poll
         self.hook = hook
+        #: a tool's frames (an XCP master's) put on the bus at the start of each sample, stamped t_k
+        self.inject = inject
         self.k = 0          # the next sample to run (= samples done)
 
     def run(self, n: int, progress: Callable[[int], object] | None = None) -> int:
@@ -81,10 +84,13 @@ class Lockstep:
         s_hil, s_bench, s_tgt = hook.stops(n) if hook is not None else (n, n, n)
         rec_mask = 0 if hook is not None else 31    # with faults the recorder takes every sample
         every = max(1, n // 200)
+        inject, T_s = self.inject, self.bench.T_s
         for k in range(self.k, n):
             self.k = k
             if hook is not None:
                 hook.at(k)
+            if inject is not None:
+                inject(k * T_s)
             sent = man.frames_sent
             if k < s_hil:
                 tick(k)
@@ -119,11 +125,14 @@ class Lockstep:
         s_hil, s_bench, s_tgt = hook.stops(n) if hook is not None else (n, n, n)
         rec_mask = 0 if hook is not None else 31
         every = max(1, n // 200)
+        inject = self.inject
         for k in range(self.k, n):
             self.k = k
             t = t0 + k * T_s
             if hook is not None:
                 hook.at(k)
+            if inject is not None:
+                inject(t)
             run_until(t)
             if 0 < k <= s_tgt:
                 ttick(k - 1)

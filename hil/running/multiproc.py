@@ -75,6 +75,14 @@ def _pdeathsig() -> None:   # pragma: no cover - runs in the child
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
 
 
+def check_no_hold(exp: Experiment) -> None:
+    """``[xcp] hold`` waits in experiment time: on the wall clock the motor would run on without
+    duties (the bench goes safe), so it is refused there."""
+    if exp.config["xcp"]["enabled"] and exp.config["xcp"]["hold"]:
+        raise HilError(f"{exp.source}: [xcp] hold: only in lockstep (on the wall clock the bench cannot wait for "
+                       f"the XCP master; start DAQ while it runs, or set hold = false)")
+
+
 def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "lockstep",
             trace_format: str = "blf", signals_format: str = "npz", figures: bool = False,
             overrun: str = "queue", max_overruns: int = 100, rx_buffer: int = RX_BUFFER,
@@ -92,6 +100,8 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
         raise HilError(f"--clock {clock!r}: expected lockstep or wall")
     if realtime and clock != "wall":
         raise HilError("--realtime: only with --clock wall (a lockstep run keeps virtual time, whatever the OS does)")
+    if clock == "wall":
+        check_no_hold(exp)
     procs_roles = processes(roles, clock, logger_in_bench)
     cpu_of = placement(tuple(procs_roles), cpus) if clock == "wall" else {}
     try:

@@ -35,7 +35,8 @@ class TargetProcess(NodeProcess):
 
     def __init__(self, a) -> None:
         super().__init__(a)
-        self.bus = self.open_bus(only=(self.plan.can.layout.meas, *TARGET_READS))
+        xcp = ("XCP_Cmd",) if self.plan.xcp.enabled else ()
+        self.bus = self.open_bus(only=(self.plan.can.layout.meas, *TARGET_READS, *xcp))
         self.node = nodes.target_node(self.plan, self.bus, self.codec)
         #: how long a silence is before a look at the bench: lockstep, PWM_WAIT then its process
         self.wait = PWM_WAIT if self.lockstep else HEARTBEAT_TIMEOUT
@@ -77,6 +78,8 @@ class TargetProcess(NodeProcess):
             else:
                 msg = recv(0.01 if not started else self.wait)
             now = time.monotonic()
+            if node.xcp is not None and node.xcp.held:
+                node.release_held()         # [xcp] hold: its timeout may have come
             if msg is not None:
                 self.received += 1
                 if msg.arbitration_id in from_bench:

@@ -8,6 +8,11 @@ import can
 from dbc.codec import RigCodec
 from firmware_model.app import TargetApplication
 from firmware_model.target_node import TargetNode
+from firmware_model.xcp.a2l import a2l_name, epk_of
+from firmware_model.xcp.daq import board_events
+from firmware_model.xcp.on_can import XcpOnCan
+from firmware_model.xcp.slave import XcpSlave
+from firmware_model.xcp.target_map import target_memory
 from hil.errors import HilError
 from hil.running.manager import ExperimentManager
 from hil.running.plan import RunPlan
@@ -47,9 +52,23 @@ def target_node(plan: RunPlan, bus: can.BusABC, codec: RigCodec, app: TargetAppl
     ``wire_time`` its frames are stamped after the board's task time, else half a period on."""
     app = app or application(plan)
     s, c = plan.target_node, plan.can
-    return TargetNode(bus, codec, app, telemetry_every=s.telemetry_every, report_timing=s.report_timing,
+    node = TargetNode(bus, codec, app, telemetry_every=s.telemetry_every, report_timing=s.report_timing,
                       meas_timeout=s.meas_timeout, manager_timeout=s.manager_timeout, meas=c.layout.meas,
                       task_time=c.task_time if wire_time else None)
+    if plan.xcp.enabled:
+        node.attach_xcp(xcp_slave(plan, bus, codec, node))
+    return node
+
+
+def xcp_slave(plan: RunPlan, bus: can.BusABC, codec: RigCodec, node: TargetNode) -> XcpOnCan:
+    """The target's XCP slave on its bus (``[xcp]``), over the memory map of its application."""
+    x = plan.xcp
+    mtu = 64 if x.fd else 8
+    memory = target_memory(node.app, node)
+    slave = XcpSlave(memory, board_events(plan.T_s), plan.T_s, max_cto=mtu, max_dto=mtu,
+                     dto_rate=x.dto_rate, ident=a2l_name(plan.name), epk=epk_of(plan.name, memory))
+    return XcpOnCan(bus, slave, codec["XCP_Cmd"].frame_id, codec["XCP_Res"].frame_id, x.fd, hold=x.hold,
+                    hold_timeout=x.hold_timeout)
 
 
 def manager(plan: RunPlan, bus: can.BusABC, codec: RigCodec, *, auto_start: bool = True) -> ExperimentManager:

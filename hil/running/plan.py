@@ -67,6 +67,18 @@ class CanSettings:
 
 
 @dataclass(frozen=True)
+class XcpSettings:
+    """``[xcp]``: the target's XCP-on-CAN slave (docs/xcp.md)."""
+
+    enabled: bool = False
+    fd: bool = True
+    dto_rate: float = 1000.0
+    cmd_rate: float = 100.0
+    hold: bool = False
+    hold_timeout: float = 60.0
+
+
+@dataclass(frozen=True)
 class MetricsSettings:
     """``[metrics]``: the settling time, the named estimation windows and the transient band."""
 
@@ -92,6 +104,7 @@ class RunPlan:
     calibration: dict[str, float] = field(default_factory=dict)
     motor: MotorParams | None = None    # the motor set (nameplate), for run.json
     paper: dict[str, Any] = field(default_factory=dict)
+    xcp: XcpSettings = field(default_factory=XcpSettings)
 
     @property
     def T_s(self) -> float:
@@ -126,7 +139,7 @@ class RunPlan:
                                            max(1, round(t["manager_timeout"] / board.T_s))),
             metrics=MetricsSettings(m["settle"], dict(m["windows"]), m["transient_band"]), can=can_settings,
             faults=fault_specs(exp, codec), calibration=build.calibration_dict(exp),
-            motor=build.get_motor(exp.motor), paper=dict(cfg["paper"]))
+            motor=build.get_motor(exp.motor), paper=dict(cfg["paper"]), xcp=XcpSettings(**cfg["xcp"]))
 
 
 def can_of(exp: Experiment, board: BoardProfile, wall: bool = False, emulated: bool = True) -> CanSettings:

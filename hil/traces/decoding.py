@@ -22,6 +22,7 @@ from dbc.codec import FrameDecodeError, MessageCodec, RigCodec
 from dbc.seq import MOD, SEQ_MOD, unwrap
 from hil.errors import HilError
 from hil.traces.frames import Warn, check_trace_path, read_frames, warn_stderr
+from hil.traces.xcp_dissect import describe
 
 # CAN FD payload sizes: a frame of a DBC message of length L carries the smallest one >= L.
 _FD_SIZES = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
@@ -32,8 +33,9 @@ Tables = dict[str, tuple[tuple[str, ...], np.ndarray]]
 
 
 def _fits(codec: MessageCodec, n: int) -> bool:
-    """Does a payload of n bytes fit the message (its length, or its CAN FD padded size)?"""
-    if n == codec.length:
+    """Does a payload of n bytes fit the message (its length, or its CAN FD padded size)? XCP's
+    packets are 1 to 64 bytes (its DBC messages hold the packet identifier only)."""
+    if n == codec.length or (codec.name.startswith("XCP_") and 1 <= n <= 64):
         return True
     padded = next((s for s in _FD_SIZES if s >= codec.length), codec.length)
     return codec.length < n <= padded
@@ -132,6 +134,9 @@ def iter_decoded(path: str | Path, dbc: str | Path = DBC_PATH, only: list[str] |
                 label = table.get(int(values[name]))
                 if label is not None:
                     values[name] = str(label)
+        xcp = describe(c.name, msg.data) if c.name.startswith("XCP_") else None
+        if xcp is not None:
+            values["xcp"] = xcp
         yield msg.timestamp, msg.arbitration_id, c.name, values
     s = counts.summary(dbc)
     if s:
