@@ -368,6 +368,7 @@ BAD_ARGS = [
     (["a2l", "eckf_table2_150"], "a sweep; give one of its variants"),
     (["a2l", PRESET, "-o", "{file}/x.a2l"], "cannot write {file}/x.a2l"),
     (["a2l", "{tmp}/badxcp.toml"], "[xcp] dto_rate"),
+    (["rig", "{tmp}/longhold.toml"], "[xcp] hold_timeout: expected a number >= 0.1 and <= 100"),
     (["rig", "{tmp}/hold.toml", "--clock", "wall"], "[xcp] hold: only in lockstep"),
     (["target", "{tmp}/hold.toml", "--bus", "hil_uds:x", "--clock", "wall"], "[xcp] hold: only in lockstep"),
 ]
@@ -382,6 +383,7 @@ def test_bad_arguments(runs, tmp_path, capsys, args, fragment):
     on = "[xcp]\nenabled = true"
     (tmp_path / "hold.toml").write_text(preset.replace(on, on + "\nhold = true"))
     (tmp_path / "badxcp.toml").write_text(preset.replace(on, on + "\ndto_rate = -1"))
+    (tmp_path / "longhold.toml").write_text(preset.replace(on, on + "\nhold = true\nhold_timeout = 300"))
     subs = {"{tmp}": str(tmp_path), "{file}": str(tmp_path / "file"), "{dir}": str(tmp_path / "dir"),
             "{csvdir}": str(tmp_path / "out.csv"),
             "{blf}": str(runs["blf"] / "trace.blf"), "{run}": str(runs["blf"])}

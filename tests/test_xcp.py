@@ -329,3 +329,68 @@ def test_dynamic_allocation_out_of_order_is_a_sequence_error(plan, order):
             else:
                 assert r == b"\xff"
                 stage = 3
+
+
+def test_values_beyond_float32_read_as_infinite_and_never_stop_the_task(plan):
+    """A diverged estimate (theta = 5000 drives the HGO's speed to 1e48 in a few samples) reads
+    as FLOAT32's infinity, by UPLOAD and by DAQ; struct would raise on it."""
+    app, mem, s, _ = connected(plan, mtu=64)
+    app.estimators[0].w_m_hat = -1.2e48
+    addr = mem["hgo.w_m_hat"].address
+    assert cmd(s, Cmd.SHORT_UPLOAD, 4, 0, 0, *U32.pack(addr)) == b"\xff" + struct.pack("<f", -math.inf)
+    v = mem["hgo.w_m_hat"]
+    r = daq_setup(s, mem, [["hgo.w_m_hat"]], 1)
+    assert r[-1] == b"\xff\x00" and cmd(s, Cmd.START_STOP_SYNCH, 1) == b"\xff"
+    out: list[bytes] = []
+    s.sample(0, out)
+    assert out and struct.unpack_from("<f", out[0], 5)[0] == -math.inf and v.value() == -math.inf
+    assert s.counts["daq_errors"] == 0
+
+
+def test_a_write_over_two_parameters_is_all_or_nothing(plan):
+    app, mem, s, writes = connected(plan, mtu=64)
+    kp, ki = mem["ctrl.speed_kp"], mem["ctrl.speed_ki"]
+    assert ki.address == kp.address + 4
+    k_p0, k_i0 = app.foc.pi_w.k_p, app.foc.pi_w.k_i
+    ki.set = lambda v: False        # a setter that refuses (none of the shipped ones does)
+    data = struct.pack("<ff", 0.5, 2.0)
+    assert cmd(s, Cmd.SHORT_DOWNLOAD, 8, 0, 0, *U32.pack(kp.address), data=data) == err(Err.ERR_OUT_OF_RANGE)
+    assert (app.foc.pi_w.k_p, app.foc.pi_w.k_i) == (k_p0, k_i0) and writes == []     # k_p set back
+    assert cmd(s, Cmd.SHORT_DOWNLOAD, 8, 0, 0, *U32.pack(kp.address), data=struct.pack("<ff", 0.5, 1e10)) == \
+        err(Err.ERR_OUT_OF_RANGE)       # speed_ki's limit: nothing set
+    assert app.foc.pi_w.k_p == k_p0
+
+
+def test_a2l_limits_are_writable_and_the_text_is_read_only(plan):
+    """The limits the A2L prints are FLOAT32's (the slave compares with those): its own minimum is
+    accepted. The EPK and GET_ID's text are write-protected."""
+    plan_e = RunPlan.of(xcp_experiment("eckf_exp_fig7"))
+    _, mem, s, _ = connected(plan_e)
+    r = mem["eckf.R"]
+    set_mta(s, r.address)
+    assert cmd(s, Cmd.DOWNLOAD, 4, data=struct.pack("<f", r.lo)) == b"\xff"
+    set_mta(s, EPK_ADDRESS)
+    assert cmd(s, Cmd.DOWNLOAD, 2, data=b"xx") == err(Err.ERR_WRITE_PROTECTED)
+    set_mta(s, TEXT_BASE)
+    assert cmd(s, Cmd.DOWNLOAD, 2, data=b"xx") == err(Err.ERR_WRITE_PROTECTED)
+
+
+def test_comm_mode_info_list_modes_and_disconnect(plan):
+    _, mem, s, _ = connected(plan)
+    # RES, reserved, COMM_MODE_OPTIONAL (no block modes), reserved, MAX_BS, MIN_ST, QUEUE_SIZE, driver version
+    assert cmd(s, Cmd.GET_COMM_MODE_INFO) == bytes((0xFF, 0, 0, 0, 0, 0, 0, 0x10))
+    daq_setup(s, mem, [["task.k"]], 2, mode=0)
+    for bit in (0x01, 0x02, 0x08, 0x20):        # alternating, STIM, DTO counter, PID_OFF: not offered
+        assert cmd(s, Cmd.SET_DAQ_LIST_MODE, bit, 0, 0, 1, 0, 1, 0) == err(Err.ERR_MODE_NOT_VALID)
+    assert cmd(s, Cmd.GET_DAQ_LIST_MODE, 0, 0, 0)[:2] == bytes((0xFF, 0x01))      # selected
+    assert cmd(s, Cmd.START_STOP_SYNCH, 1) == b"\xff" and s.daq_running
+    assert cmd(s, Cmd.DISCONNECT) == b"\xff" and not s.daq_running and not s.daq.lists and s.mta == 0
+    assert cmd(s, Cmd.CONNECT, 0)[0] == 0xFF and cmd(s, Cmd.ALLOC_ODT, 0, 0, 0, 1) == err(Err.ERR_SEQUENCE)
+
+
+def test_event_cycles_fit_their_byte_for_any_period():
+    from firmware_model.xcp.daq import UNITS
+    for T_s in (100e-6, 250e-6, 333e-6, 1e-3, 0.05, 0.5):
+        ev = board_events(T_s)[0]
+        assert 1 <= ev.cycle <= 255 and abs(ev.cycle * UNITS[ev.unit] - T_s) <= 0.02 * T_s
+    assert board_events(250e-6)[0].period == 250e-6

@@ -42,6 +42,7 @@ def a2l_session(text: str, tmp_path: Path):
 
 
 def test_the_a2l_reads_without_errors_and_matches_the_map(tmp_path):
+    pytest.importorskip("pya2l")
     from pya2l import model
     from pya2l.api.validate import Validator
 
@@ -98,6 +99,8 @@ def test_pyxcp_reads_runs_daq_at_1khz_and_retunes_the_hgo_during_a_run(tmp_path)
     """One process: connect, read a variable at its A2L address, a DAQ list on the 1 ms event for
     1 s of the target's time with no lost ODT, then theta = 5000 downloaded: the HGO (open loop
     beside the encoder) leaves the speed it tracked, in the trace's telemetry."""
+    pytest.importorskip("pyxcp")
+    pytest.importorskip("pya2l")
     from pya2l import model
     exp = xcp_experiment("hgo_fig3_4", duration=1.6, hold=True)
     plan = RunPlan.of(exp)
@@ -144,7 +147,7 @@ def test_pyxcp_reads_runs_daq_at_1khz_and_retunes_the_hgo_during_a_run(tmp_path)
     dtos = [d for _, d in xcp_frames(res.trace) if d[0] == 0]
     assert len(dtos) == x["dtos"] == len(rows)
     assert [U32(d, 5) for d in dtos] == ks        # the trace holds the DTOs pyxcp decoded
-    assert (tmp_path / "run" / "target.a2l").read_text() == a2l_for(plan)
+    assert x["a2l"] == "hgo_fig3_4.a2l" and (tmp_path / "run" / x["a2l"]).read_text() == a2l_for(plan)
 
 
 def U32(d: bytes, at: int) -> int:
@@ -155,6 +158,7 @@ def test_daq_in_lockstep_is_deterministic(tmp_path):
     """Held until the master starts DAQ, two runs give the same DTOs, byte for byte and in time
     (without the measured task time in the telemetry, the run's one nondeterministic content:
     its stuff bits move the frames behind it on the wire)."""
+    pytest.importorskip("pyxcp")
     exp = xcp_experiment("hgo_fig3_4", duration=0.5, target={"report_timing": False}, hold=True)
     names = ("task.k", "hgo.w_m_hat", "hgo.psi_alpha", "meas.i_alpha", "foc.i_q", "pwm.d_a")
     from firmware_model.xcp.target_map import target_memory
@@ -248,7 +252,7 @@ def test_hil_rig_lockstep_on_hil_uds_with_the_example_session_and_config(tmp_pat
     assert d["samples"] >= 1000 and d["k_first"] == 0 and d["k_steps"] == [4] and d["ts_steps_ns"] == [1_000_000]
     x = m["xcp"]
     assert x["hold"]["result"] == "daq started" and x["writes_log"][0]["name"] == "hgo.theta"
-    assert m["ended"] == "completed" and x["a2l"] == "target.a2l"
+    assert m["ended"] == "completed" and x["a2l"] == "hgo_fig3_4.a2l"
 
 
 @pytest.mark.slow

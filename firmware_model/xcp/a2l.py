@@ -17,12 +17,11 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from firmware_model.xcp.constants import EPK_ADDRESS, UNIT_1MS, UNIT_1US, UNIT_10US, UNIT_100US, Cmd
+from firmware_model.xcp.constants import EPK_ADDRESS, Cmd
 from firmware_model.xcp.daq import EventChannel
 from firmware_model.xcp.memory import MemoryMap, Variable
 from firmware_model.xcp.slave import XcpSlave
 
-_UNIT_NAMES = {UNIT_1US: 3, UNIT_10US: 4, UNIT_100US: 5, UNIT_1MS: 6}
 #: The optional commands the slave serves (PROTOCOL_LAYER's OPTIONAL_CMD list).
 OPTIONAL = tuple(c for c in XcpSlave.SERVED
                  if c not in (Cmd.CONNECT, Cmd.DISCONNECT, Cmd.GET_STATUS, Cmd.SYNCH))     # the mandatory ones
@@ -55,10 +54,18 @@ def _unit_method(unit: str) -> str:
 
 
 def _limits(v: Variable) -> tuple[str, str]:
-    """The A2L limits: the variable's, or its data type's range (reals: +-1e38, FLOAT32's)."""
-    lo = v.lo if v.lo > -1e38 else -3.4e38
-    hi = v.hi if v.hi < 1e38 else 3.4e38
+    """The A2L limits: the variable's (integers exactly, reals as FLOAT32 holds them: the slave
+    compares with those), an infinite one as FLOAT32's range."""
+    if v.integer:
+        return str(int(v.lo)), str(int(v.hi))
+    lo = v.lo if v.lo > -3.4e38 else -3.4e38
+    hi = v.hi if v.hi < 3.4e38 else 3.4e38
     return f"{lo:.9g}", f"{hi:.9g}"
+
+
+def _comment(v: Variable) -> str:
+    """The variable's description, with the papers' symbol (a SYMBOL_LINK names a linker symbol)."""
+    return f"{v.comment} ({v.symbol})" if v.symbol else v.comment
 
 
 def a2l_text(memory: MemoryMap, events: Sequence[EventChannel], can: XcpOnCanInfo, *, name: str, comment: str,
@@ -122,7 +129,7 @@ def _if_data(events: Sequence[EventChannel], can: XcpOnCanInfo, max_cto: int, ma
            "        /begin TIMESTAMP_SUPPORTED 1 SIZE_DWORD UNIT_1US /end TIMESTAMP_SUPPORTED"]
     for j, ev in enumerate(events):
         out.append(f"        /begin EVENT {_s(ev.name)} {_s(ev.name)} {j} DAQ 255 {ev.cycle} "
-                   f"{_UNIT_NAMES[ev.unit]} {ev.priority} /end EVENT")
+                   f"{ev.unit} {ev.priority} /end EVENT")
     out.append("      /end DAQ")
     out.append(f"      /begin XCP_ON_CAN 0x0100 CAN_ID_MASTER 0x{can.cmd_id:X} CAN_ID_SLAVE 0x{can.res_id:X} "
                f"BAUDRATE {round(can.nominal_bitrate)} MAX_DLC_REQUIRED")
@@ -152,17 +159,15 @@ def _method(v: Variable, tables: Mapping[str, Mapping[int, str]]) -> str:
 def _measurement(v: Variable, tables: Mapping[str, Mapping[int, str]], events: Sequence[EventChannel]) -> list[str]:
     lo, hi = _limits(v)
     res = "1" if v.integer else "0"
-    return [f"    /begin MEASUREMENT {v.name} {_s(v.comment)} {v.dtype} {_method(v, tables)} {res} 0 {lo} {hi}",
+    return [f"    /begin MEASUREMENT {v.name} {_s(_comment(v))} {v.dtype} {_method(v, tables)} {res} 0 {lo} {hi}",
             f"      ECU_ADDRESS 0x{v.address:08X}",
-            *([f"      SYMBOL_LINK {_s(v.symbol)} 0"] if v.symbol else []),
             "    /end MEASUREMENT"]
 
 
 def _characteristic(v: Variable, tables: Mapping[str, Mapping[int, str]]) -> list[str]:
     lo, hi = _limits(v)
-    return [f"    /begin CHARACTERISTIC {v.name} {_s(v.comment)} VALUE 0x{v.address:08X} RL_{v.dtype} 0 "
+    return [f"    /begin CHARACTERISTIC {v.name} {_s(_comment(v))} VALUE 0x{v.address:08X} RL_{v.dtype} 0 "
             f"{_method(v, tables)} {lo} {hi}",
-            *([f"      SYMBOL_LINK {_s(v.symbol)} 0"] if v.symbol else []),
             "    /end CHARACTERISTIC"]
 
 

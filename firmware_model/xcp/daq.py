@@ -18,7 +18,7 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from firmware_model.xcp.constants import MODE_TIMESTAMP, UNIT_1MS, UNIT_1US, UNIT_100US
+from firmware_model.xcp.constants import MODE_TIMESTAMP, UNIT_1MS, UNIT_1US, UNIT_10US, UNIT_100US
 
 _TS = struct.Struct("<I")
 
@@ -36,14 +36,25 @@ class EventChannel:
     @property
     def period(self) -> float:
         """Its period in seconds (from cycle and unit)."""
-        return self.cycle * {UNIT_1US: 1e-6, UNIT_100US: 1e-4, UNIT_1MS: 1e-3}[self.unit]
+        return self.cycle * UNITS[self.unit]
+
+
+#: EVENT_CHANNEL_TIME_UNIT -> seconds (1 us to 1 s).
+UNITS = {UNIT_1US: 1e-6, UNIT_10US: 1e-5, UNIT_100US: 1e-4, UNIT_1MS: 1e-3, 7: 1e-2, 8: 1e-1, 9: 1.0}
+
+
+def cycle_of(period: float) -> tuple[int, int]:
+    """(cycle, unit) for a period: the finest unit whose cycle fits its byte, exact where one is."""
+    fits = [(round(period / s), u) for u, s in UNITS.items() if 1 <= round(period / s) <= 255]
+    exact = [(c, u) for c, u in fits if abs(c * UNITS[u] - period) < 1e-12]
+    if not fits:
+        raise ValueError(f"an event period of {period} s has no XCP cycle (1 us to 255 s)")
+    return (exact or fits)[0]
 
 
 def board_events(T_s: float) -> tuple[EventChannel, ...]:
     """The task's events: every sample, 1 ms and 10 ms (where the sample period divides them)."""
-    us = round(T_s * 1e6)
-    task = EventChannel("task", 1, us // 100, UNIT_100US, 255) if us % 100 == 0 and us <= 25500 else \
-        EventChannel("task", 1, us, UNIT_1US, 255)
+    task = EventChannel("task", 1, *cycle_of(T_s), 255)
     out = [task]
     for ms in (1, 10):
         every = round(ms * 1e-3 / T_s)

@@ -128,10 +128,10 @@ class DaqCommands:
         if dl.running:
             raise XcpError(Err.ERR_DAQ_ACTIVE)
         mode, event, prescaler = d[1], _U16.unpack_from(d, 4)[0], d[6]
-        if event >= len(self.events) or prescaler < 1 or mode & ~0x30 & 0xFF:
-            raise XcpError(Err.ERR_OUT_OF_RANGE)     # DAQ direction only, no alternating, no PID_OFF
-        if mode & 0x20:
-            raise XcpError(Err.ERR_MODE_NOT_VALID)
+        if event >= len(self.events) or prescaler < 1:
+            raise XcpError(Err.ERR_OUT_OF_RANGE)
+        if mode & ~0x10 & 0xFF:
+            raise XcpError(Err.ERR_MODE_NOT_VALID)     # timestamps only: no alternating, STIM, DTO counter, PID_OFF
         dl.mode, dl.event, dl.prescaler, dl.priority = mode, event, prescaler, d[7]
         return bytes((PID_RES,))
 
@@ -192,7 +192,7 @@ class DaqCommands:
 
     # -- DAQ information ---------------------------------------------------------------------------
     def _daq_clock(self, d: bytes) -> bytes:
-        return bytes((PID_RES, 0, 0, 0)) + _U32.pack(round(self.k * self.T_s * 1e6) & 0xFFFFFFFF)
+        return bytes((PID_RES, 0, 0, 0)) + _U32.pack(round(max(self.k, 0) * self.T_s * 1e6) & 0xFFFFFFFF)
 
     def _processor_info(self, d: bytes) -> bytes:
         props = DAQ_CONFIG_DYNAMIC | DAQ_PRESCALER | DAQ_TIMESTAMP_SUPPORTED

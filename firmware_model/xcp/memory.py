@@ -31,6 +31,16 @@ DTYPES: dict[str, tuple[str, int, str]] = {
     "ULONG": ("<I", 4, "U32"), "SLONG": ("<i", 4, "I32"), "FLOAT32_IEEE": ("<f", 4, "F32"),
     "FLOAT64_IEEE": ("<d", 8, "F64"),
 }
+F32_MAX = 3.4028234663852886e38
+
+
+def _f32(x: float) -> float:
+    """``x`` as FLOAT32 holds it (beyond its range: infinite)."""
+    if math.isinf(x) or abs(x) > F32_MAX:
+        return math.copysign(math.inf, x)
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
 _INT_RANGE = {"UBYTE": (0, 255), "SBYTE": (-128, 127), "UWORD": (0, 65535), "SWORD": (-32768, 32767),
               "ULONG": (0, 4294967295), "SLONG": (-2147483648, 2147483647)}
 
@@ -58,7 +68,10 @@ class Variable:
         if self.dtype in _INT_RANGE:
             a, b = _INT_RANGE[self.dtype]
             self.lo, self.hi = max(self.lo, a), min(self.hi, b)
+        elif self.dtype == "FLOAT32_IEEE":      # the limits as FLOAT32 holds them (the A2L prints these)
+            self.lo, self.hi = _f32(self.lo), _f32(self.hi)
         self.integer = self.dtype in _INT_RANGE
+        self.f32 = self.dtype == "FLOAT32_IEEE"
 
     @property
     def end(self) -> int:
@@ -73,6 +86,8 @@ class Variable:
         if self.integer:
             v = int(v) if math.isfinite(v) else 0
             v = min(max(v, int(self.lo)), int(self.hi))
+        elif self.f32 and not -F32_MAX <= v <= F32_MAX and v == v:     # beyond FLOAT32 (a diverged estimate)
+            v = math.inf if v > 0 else -math.inf
         return self.struct.pack(v)
 
     def value(self) -> float:

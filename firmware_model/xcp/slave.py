@@ -48,6 +48,13 @@ DRIVER_VERSION = 0x10
 
 
 class XcpSlave(DaqCommands):
+    """One XCP slave over ``memory`` with the board's ``events``, at sample period ``T_s``.
+
+    ``max_cto``/``max_dto``: 8 on classic CAN, up to 64 on CAN FD; ``dto_rate``: DTOs per second
+    the bus budget reserves; ``ident``: GET_ID's ASCII text and A2L name (types 0 and 1); ``epk``:
+    the build's identifier, readable at ``EPK_ADDRESS`` (the A2L's ADDR_EPK);
+    ``on_write(sample, name, old, new)`` logs each accepted write."""
+
     #: The commands it serves (the others are ERR_CMD_UNKNOWN).
     SERVED = (Cmd.CONNECT, Cmd.DISCONNECT, Cmd.GET_STATUS, Cmd.SYNCH, Cmd.GET_COMM_MODE_INFO, Cmd.GET_ID, Cmd.SET_MTA,
               Cmd.UPLOAD, Cmd.SHORT_UPLOAD, Cmd.DOWNLOAD, Cmd.SHORT_DOWNLOAD, Cmd.FREE_DAQ, Cmd.ALLOC_DAQ,
@@ -55,13 +62,6 @@ class XcpSlave(DaqCommands):
               Cmd.GET_DAQ_LIST_MODE, Cmd.START_STOP_DAQ_LIST, Cmd.START_STOP_SYNCH, Cmd.GET_DAQ_CLOCK,
               Cmd.GET_DAQ_PROCESSOR_INFO, Cmd.GET_DAQ_RESOLUTION_INFO, Cmd.GET_DAQ_EVENT_INFO, Cmd.GET_CAL_PAGE,
               Cmd.SET_CAL_PAGE)
-
-    """One XCP slave over ``memory`` with the board's ``events``, at sample period ``T_s``.
-
-    ``max_cto``/``max_dto``: 8 on classic CAN, up to 64 on CAN FD; ``dto_rate``: DTOs per second
-    the bus budget reserves; ``ident``: GET_ID's ASCII text and A2L name (types 0 and 1); ``epk``:
-    the build's identifier, readable at ``EPK_ADDRESS`` (the A2L's ADDR_EPK);
-    ``on_write(sample, name, old, new)`` logs each accepted write."""
 
     def __init__(self, memory: MemoryMap, events: tuple[EventChannel, ...], T_s: float, *, max_cto: int = 8,
                  max_dto: int = 8, dto_rate: float = 1000.0, ident: str = "hil_target", epk: str = "",
@@ -73,12 +73,13 @@ class XcpSlave(DaqCommands):
         self.on_write = on_write
         self.daq = DaqEngine(events, max_dto)
         self.connected = False
-        self.k = 0                  # the sample the task last ran (the clock of GET_DAQ_CLOCK and writes)
+        self.k = -1                 # the sample the task last ran (-1: none yet; the clock of writes)
         self.mta = 0
         self.text = b""
         self.alloc = 0              # dynamic allocation: 0 free, 1 lists, 2 ODTs, 3 entries
         self.ptr: tuple[int, int, int] | None = None
-        self.counts: dict[str, int] = {"commands": 0, "ignored": 0, "errors": 0, "writes": 0, "writes_refused": 0}
+        self.counts: dict[str, int] = {"commands": 0, "ignored": 0, "errors": 0, "writes": 0, "writes_refused": 0,
+                                       "daq_errors": 0}
         self.error_codes: dict[str, int] = {}
         self._handlers: dict[int, tuple[int, Callable[[bytes], bytes]]] = {
             Cmd.CONNECT: (2, self._connect), Cmd.DISCONNECT: (1, self._disconnect),
@@ -117,16 +118,22 @@ class XcpSlave(DaqCommands):
                 raise XcpError(Err.ERR_CMD_SYNTAX)
             return h[1](data)
         except XcpError as e:
-            self.counts["errors"] += 1
-            name = Err(e.code).name
-            self.error_codes[name] = self.error_codes.get(name, 0) + 1
-            return bytes((PID_ERR, e.code))
+            code = e.code
+        except Exception:           # a fault of the slave's own: an answer, never a stopped task
+            code = Err.ERR_GENERIC
+        self.counts["errors"] += 1
+        name = Err(code).name
+        self.error_codes[name] = self.error_codes.get(name, 0) + 1
+        return bytes((PID_ERR, code))
 
     def sample(self, k: int, out: list[bytes]) -> None:
         """After the task of sample ``k``: the DTOs of the events that fire now, into ``out``."""
         self.k = k
         if self.daq.running:
-            self.daq.sample(k, self.T_s, out)
+            try:
+                self.daq.sample(k, self.T_s, out)
+            except Exception:       # a read that fails: that event's DTOs are not sent, and counted
+                self.counts["daq_errors"] += 1
 
     @property
     def daq_running(self) -> bool:
@@ -141,7 +148,11 @@ class XcpSlave(DaqCommands):
             _U16.pack(self.max_dto) + bytes((XCP_PROTOCOL_VERSION, XCP_TRANSPORT_VERSION))
 
     def _disconnect(self, d: bytes) -> bytes:
+        """Back to DISCONNECTED: DAQ stopped and freed (no RESUME mode), the MTA reset."""
         self._stop_all()
+        self.daq.lists.clear()
+        self.daq.update()
+        self.alloc, self.ptr, self.mta = 0, None, 0
         self.connected = False
         return bytes((PID_RES,))
 
@@ -178,6 +189,13 @@ class XcpSlave(DaqCommands):
         return bytes((PID_RES,))
 
     # -- memory ----------------------------------------------------------------------------------
+    def _in_text(self, address: int, n: int) -> bool:
+        """Whether [address, address + n) touches the read-only text: the EPK, GET_ID's and the
+        events' names (64 KiB from TEXT_BASE)."""
+        end = address + n
+        return any(lo < end and address < lo + size
+                   for lo, size in ((TEXT_BASE, 0x10000), (EPK_ADDRESS, max(len(self.epk), 1))))
+
     def _read(self, address: int, n: int) -> bytes:
         if TEXT_BASE <= address and address + n <= TEXT_BASE + len(self.text):
             return self.text[address - TEXT_BASE:address - TEXT_BASE + n]
@@ -231,12 +249,17 @@ class XcpSlave(DaqCommands):
         return bytes((PID_RES,))
 
     def _write(self, address: int, data: bytes) -> None:
+        if self._in_text(address, len(data)):
+            raise XcpError(Err.ERR_WRITE_PROTECTED)       # the EPK, GET_ID's text: read-only
         why, plan = self.memory.plan_write(address, data)
         old = [v.value() for v, _ in plan]
+        exact = [v.get() for v, _ in plan]       # (the values themselves, to set back, unrounded)
         if why is None:
-            for v, x in plan:
+            for j, (v, x) in enumerate(plan):
                 if not v.set(x):   # type: ignore[misc]
-                    why = "range"
+                    why = "range"       # refused: the parameters set before it are set back
+                    for (w, _), was in zip(plan[:j], exact, strict=False):
+                        w.set(was)   # type: ignore[misc]
                     break
         if why is not None:
             self.counts["writes_refused"] += 1

@@ -18,6 +18,7 @@ estimator's name (``eckf.``, ``hgo.``, ``adaptive.``, ...).
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
@@ -49,6 +50,11 @@ class _Alloc:
         self.a = -(-self.a // size) * size
         self.out.append(Variable(name, self.a, dtype, unit, comment, get, set, lo, hi, symbol))
         self.a += size
+
+
+def block(name: str) -> str:
+    """An estimator's name as the block of its A2L names (a plug-in's may hold any character)."""
+    return re.sub(r"[^A-Za-z0-9_]", "_", name) or "_"
 
 
 def _attr(obj: Any, name: str) -> Callable[[], float]:
@@ -94,13 +100,14 @@ def _measurements(m: _Alloc, app: Any, node: Any) -> None:
     m.add("cm.psi_alpha", _attr(obs, "psi_alpha"), "Wb", "current-model flux, alpha axis")
     m.add("cm.psi_beta", _attr(obs, "psi_beta"), "Wb", "current-model flux, beta axis")
     for e in app.estimators:
-        m.add(f"{e.name}.w_m_hat", _attr(e, "w_m_hat"), "rad/s", f"{e.name}: estimated speed", symbol="omega_m^")
-        m.add(f"{e.name}.psi_alpha", _attr(e, "psi_alpha"), "Wb", f"{e.name}: rotor flux, alpha axis",
+        n = block(e.name)
+        m.add(f"{n}.w_m_hat", _attr(e, "w_m_hat"), "rad/s", f"{e.name}: estimated speed", symbol="omega_m^")
+        m.add(f"{n}.psi_alpha", _attr(e, "psi_alpha"), "Wb", f"{e.name}: rotor flux, alpha axis",
               symbol="psi_alpha^")
-        m.add(f"{e.name}.psi_beta", _attr(e, "psi_beta"), "Wb", f"{e.name}: rotor flux, beta axis",
+        m.add(f"{n}.psi_beta", _attr(e, "psi_beta"), "Wb", f"{e.name}: rotor flux, beta axis",
               symbol="psi_beta^")
         if hasattr(e, "innovation"):
-            m.add(f"{e.name}.innovation", _attr(e, "innovation"), "A", f"{e.name}: output error")
+            m.add(f"{n}.innovation", _attr(e, "innovation"), "A", f"{e.name}: output error")
     m.add("task.state", _attr(app, "state"), "", "target state (TGT_Status value table)", "UBYTE")
     m.add("task.fault", _attr(app, "fault"), "", "latched fault code (TGT_Status value table)", "UBYTE")
     m.add("pwm.enable", _attr(app, "enable"), "", "PWM enabled", "UBYTE")
@@ -152,7 +159,7 @@ def _protect(app: Any, name: str, v: float) -> bool:
 
 def _estimator_parameters(c: _Alloc, e: Any) -> None:
     """The tuning of the built-in estimators (a plug-in has none the map knows)."""
-    n = e.name
+    n = block(e.name)
     if isinstance(e, HighGainObserver):
         def theta(v: float) -> bool:
             e.theta, e.G = v, hgo_gains(v)

@@ -3,8 +3,8 @@
 Prints (or writes, ``-o FILE``) the ASAP2 description of what the target's XCP slave serves for
 this experiment: its measurement variables and calibration parameters with their addresses,
 types, limits and units, the events of its control task, and the XCP-on-CAN identifiers and bit
-rates. The same file is written into the run directory (``target.a2l``) of a run with ``[xcp]
-enabled = true``. See docs/xcp.md.
+rates. The same file is written into the run directory of a run with ``[xcp]
+enabled = true`` (``NAME.a2l``: the name its GET_ID type 1 gives). See docs/xcp.md.
 """
 
 from __future__ import annotations

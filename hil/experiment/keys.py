@@ -138,7 +138,9 @@ SCHEMA: dict[str, Any] = {
         "dto_rate": (Num(0.0, 1e6), 1000.0),        # DTOs per second the budget reserves, the most DAQ may send
         "cmd_rate": (Num(0.0, 1e5), 100.0),         # commands per second the budget reserves (each answered)
         "hold": (Bool(), False),                    # lockstep: the run waits for the master to start DAQ
-        "hold_timeout": (Num(0.1, 3600.0), 60.0),   # s of wall time the hold waits at most
+        # s of wall time the hold waits at most: under the 120 s after which a silent lockstep peer
+        # counts as gone (hil.running.node.LOCKSTEP_SILENCE; the bench is silent while the target holds)
+        "hold_timeout": (Num(0.1, 100.0), 60.0),
     },
     "sensors": {
         "current_gain": (POS, 1.0), "current_offset": (Num(-10.0, 10.0), 0.0),

@@ -66,3 +66,28 @@ class ToolPort(VirtualBus):
         while box:
             out.append(box.popleft())
         return out
+
+
+class _Sink:
+    """A receive queue that keeps nothing (a bus that only sends)."""
+
+    def put(self, item: Message, block: bool = True, timeout: float | None = None) -> None:
+        pass
+
+    put_nowait = put
+
+    def qsize(self) -> int:
+        return 0
+
+    def empty(self) -> bool:
+        return True
+
+
+def send_only(bus: VirtualBus) -> VirtualBus:
+    """``bus`` (an in-process virtual bus) made send-only: what the channel carries is not kept for
+    it (a bus nobody reads would hold every frame of the run)."""
+    with channels_lock:
+        old = bus.queue
+        bus.queue = _Sink()      # type: ignore[assignment]
+        bus.channel[bus.channel.index(old)] = bus.queue
+    return bus

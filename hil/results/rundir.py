@@ -168,16 +168,19 @@ def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tra
 
 
 def _xcp(out: Path, plan: RunPlan, rec: RunRecord, m: dict[str, Any]) -> None:
-    """With [xcp]: the slave's record (accepted writes, errors, DAQ) as ``xcp``, and the A2L beside it."""
+    """With [xcp]: the slave's record (accepted writes, errors, DAQ) as ``xcp``, and the A2L beside it
+    (NAME.a2l, the run's name as GET_ID type 1 says it)."""
     if not plan.xcp.enabled:
         return
+    from firmware_model.xcp.a2l import a2l_name
     from hil.running.xcp_a2l import a2l_for
     m["xcp"] = {**(rec.nodes.get("target", {}).pop("xcp", None) or {}), **m.pop("xcp_session", {})}
+    name = f"{a2l_name(plan.name)}.a2l"     # the name GET_ID type 1 gives a master that looks for it
     try:
-        (out / "target.a2l").write_text(a2l_for(plan))
-        m["xcp"]["a2l"] = "target.a2l"
+        (out / name).write_text(a2l_for(plan))
+        m["xcp"]["a2l"] = name
     except OSError as exc:
-        m["xcp"]["a2l_error"] = f"{out / 'target.a2l'}: {exc.strerror or exc}"
+        m["xcp"]["a2l_error"] = f"{out / name}: {exc.strerror or exc}"
 
 
 def _write_metrics(out: Path, m: dict[str, Any]) -> None:

@@ -106,6 +106,8 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         exp = exp.with_changes(seed=seed)
     codec = RigCodec(dbc_path)
     plan = RunPlan.of(exp, codec, emulated=interface == "hil_virtual")
+    if xcp_client is not None and not plan.xcp.enabled:     # before anything is written
+        raise HilError(f"{exp.source}: an XCP client needs [xcp] enabled = true")
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -113,8 +115,6 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         reserve_run_json(out, exp)
     except OSError as exc:
         raise HilError(f"cannot create the output directory {out}: {exc}") from None
-    if xcp_client is not None and not plan.xcp.enabled:
-        raise HilError(f"{exp.source}: an XCP client needs [xcp] enabled = true")
     return _InProcessRun(plan, codec, out, interface, trace_format, xcp_client).run(
         signals_format, figures, progress, dbc_path)
 
@@ -161,6 +161,7 @@ class _InProcessRun:
                     if xcp_client is not None else None)
         if self.xcp is not None and self.wires is not None:
             self.wires.names[id(self.xcp.bus)] = "xcp master"
+        self.not_run_s = 0.0        # wall time waiting for an XCP master (the hold, the session's end)
         x = self.target.xcp
         if x is not None and x.hold and xcp_client is None:
             # nothing can reach the in-process bus but a session function: no master to wait for
@@ -196,16 +197,7 @@ class _InProcessRun:
         old_term = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
         wires = self.wires
         try:
-            if xs is not None:
-                xs.start()
-                if plan.xcp.hold:
-                    xs.hold(plan.xcp.hold_timeout)
-                    wall0, cpu0 = time.perf_counter(), time.process_time()   # the run, not the wait for a master
-            if wires is None:
-                loop.run(plan.n, bar.update)
-            else:
-                meas = self.codec[plan.can.layout.meas].frame_id
-                loop.run_wired(plan.n, wires, wires.channel_of(meas), meas, plan.can.lead, progress=bar.update)
+            self._samples(loop, bar)
         except Terminated:
             ended = "terminated"
         except KeyboardInterrupt:
@@ -223,10 +215,14 @@ class _InProcessRun:
                 self.manager.finish(loop.k, aborted=ended != "completed")
                 if wires is not None:       # what is still on the wires reaches the trace
                     loop.drain(wires)
-                if xs is not None:          # the master's session to its end, then the port closes
-                    xs.finish(loop.k * plan.T_s, plan.xcp.hold_timeout if ended == "completed" else 1.0)
             except Exception:  # the manager itself may be what crashed
                 pass
+            if xs is not None:              # the master's session to its end, the port closed
+                try:
+                    wait = plan.xcp.hold_timeout if ended == "completed" else 1.0
+                    self.not_run_s += xs.finish(loop.k * plan.T_s, wait)
+                except Exception:
+                    pass
             try:
                 self._close()
             except OutputError as exc:      # the last batch or the trace's end could not be written
@@ -234,7 +230,7 @@ class _InProcessRun:
                     ended = "write_error"
                 error = error or str(exc)
             bar.close()
-        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        wall, cpu = time.perf_counter() - wall0 - self.not_run_s, time.process_time() - cpu0
         rec = self._record(loop.k, ended, error, wall, cpu, started)
         res = write_results(self.out, plan, rec, self.codec, self.trace, self.trace_format, signals_format,
                             figures, dbc_path)
@@ -242,6 +238,22 @@ class _InProcessRun:
         if xs is not None and xs.error is not None:
             raise xs.error
         return res
+
+    def _samples(self, loop: Lockstep, bar: Progress) -> None:
+        """The XCP hold (``[xcp] hold`` with a session), then the samples. ``not_run_s``: the wall
+        time spent waiting for the master, which is not the run's."""
+        plan, xs, wires = self.plan, self.xcp, self.wires
+        if xs is not None:
+            xs.start()
+            if plan.xcp.hold:
+                t = time.perf_counter()
+                xs.hold(plan.xcp.hold_timeout)
+                self.not_run_s += time.perf_counter() - t
+        if wires is None:
+            loop.run(plan.n, bar.update)
+        else:
+            meas = self.codec[plan.can.layout.meas].frame_id
+            loop.run_wired(plan.n, wires, wires.channel_of(meas), meas, plan.can.lead, progress=bar.update)
 
     def _record(self, k: int, ended: str, error: str | None, wall: float, cpu: float, started: float) -> RunRecord:
         app, target, bench, recorder = self.target.app, self.target, self.bench, self.recorder

@@ -193,6 +193,14 @@ class BenchLoggerProcess:
             self._spool_failed(exc)
             self.bench.node.go_safe(BenchFault.STOPPED)     # (lockstep: nothing else would stop it)
 
+    def _keep_late(self, msg: can.Message) -> None:
+        """A frame after the spool failed: into the chunk in memory while it has room, else counted
+        as not written (never dropped silently)."""
+        try:
+            self.spool.append(msg)
+        except OSError:
+            self.mgr.rec.unwritten += 1
+
     def take(self) -> None:
         """Before a sample: what came during the last spin."""
         recv, dispatch = self.mgr.bus.recv, self._dispatch_safely
@@ -240,8 +248,10 @@ class BenchLoggerProcess:
         try:
             # (no flush_tx_buffer here: it does not read, and a target flushing its own backlog to
             # this socket at the same time would wait for it in vain; the drain reads and flushes)
-            if self.write_error is None:
-                m._drain_final(keep=self._dispatch_safely, peers=("target",))     # the bench: done, here
+            # the bench: done, here; after a spool failure too (the frames in flight still fit the chunk in
+            # memory, and the target's last ones come after the bench stopped: under load, a thousand)
+            m._drain_final(keep=self._dispatch_safely if self.write_error is None else self._keep_late,
+                           peers=("target",))
             for msgs in self.spool.replay(REPLAY_BATCH):
                 for msg in msgs:
                     m.rec.record(msg)

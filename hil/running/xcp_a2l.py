@@ -1,4 +1,4 @@
-"""The A2L file of a run's target (``hil a2l``, and ``target.a2l`` in the run directory)."""
+"""The A2L file of a run's target (``hil a2l``, and ``NAME.a2l`` in the run directory)."""
 
 from __future__ import annotations
 

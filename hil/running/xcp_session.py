@@ -20,7 +20,7 @@ import can
 
 from dbc.codec import RigCodec
 from firmware_model.target_node import TargetNode
-from hil.interfaces.tool_port import ToolPort
+from hil.interfaces.tool_port import ToolPort, send_only
 
 XcpClient = Callable[[can.BusABC], Any]
 
@@ -33,7 +33,7 @@ class XcpSession:
         if target.xcp is None:
             raise ValueError("the experiment's [xcp] is not enabled: the target has no XCP slave")
         self.port = ToolPort(channel, [codec["XCP_Res"].frame_id])
-        self.bus = can.Bus(interface=interface, channel=channel, preserve_timestamps=True)
+        self.bus = send_only(can.Bus(interface=interface, channel=channel, preserve_timestamps=True))
         self.target = target
         self.buses = [*buses, self.bus]     # the buses whose wire time is set aside while served at once
         self.error: BaseException | None = None
@@ -90,12 +90,14 @@ class XcpSession:
         x.hold_result, x.hold_waited = self.serve(0.0, lambda: x.slave.daq_running, timeout)
         x.hold_in_wall_time = False         # the in-process run's clock starts after it
 
-    def finish(self, t: float, timeout: float) -> None:
-        """After the last sample: until the master's session ends, then the port closes."""
-        self.end, _ = self.serve(t, lambda: False, timeout)
+    def finish(self, t: float, timeout: float) -> float:
+        """After the last sample: until the master's session ends, then the port closes; the
+        seconds it waited (not the run's)."""
+        self.end, waited = self.serve(t, lambda: False, timeout)
         self.port.shutdown()
         self.thread.join(1.0)
         self.bus.shutdown()
+        return waited
 
     def stats(self) -> dict[str, Any]:
         return {"frames_from_tool": self.port.sent, "session_end": self.end,
