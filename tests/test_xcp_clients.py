@@ -216,22 +216,38 @@ def _rig(exp_path: Path, out: Path, bus: str, clock: str, duration: float) -> su
 
 
 def run_example_session(exp_text: str, tmp_path: Path, bus: str, clock: str, env: dict,
-                        duration: float) -> tuple[dict, dict]:
-    """``hil rig`` on ``bus`` and the example session against it, as a user runs them."""
+                        duration: float, split: bool = False) -> tuple[dict, dict]:
+    """``hil rig`` on ``bus`` (``split``: ``hil target`` and ``hil bench``) and the example session
+    against it, as a user runs them; (the session's summary, the run's metrics.json)."""
     pytest.importorskip("pyxcp")
     pytest.importorskip("pya2l")
     exp_path = tmp_path / "hgo_xcp.toml"
     exp_path.write_text(exp_text)
     a2l = tmp_path / "target.a2l"
     subprocess.run([sys.executable, "-m", "hil", "a2l", str(exp_path), "-o", str(a2l)], check=True)
-    rig = _rig(exp_path, tmp_path / "run", bus, clock, duration)
+    if split:       # hil target and hil bench, two commands
+        hil = [sys.executable, "-m", "hil"]
+        common = ["--bus", bus, "--clock", clock, "--duration", str(duration)]
+        tgt = subprocess.Popen([*hil, "target", str(exp_path), *common, "--out", str(tmp_path / "tgt")],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        rig = subprocess.Popen([*hil, "bench", str(exp_path), *common, "--out", str(tmp_path / "run"),
+                                "--no-figures", "--no-report"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               text=True)
+    else:
+        tgt = None
+        rig = _rig(exp_path, tmp_path / "run", bus, clock, duration)
     try:
         ses = subprocess.run([sys.executable, str(EXAMPLE / "hgo_theta_session.py"), "--a2l", str(a2l),
                               "--theta", "5000", "-c", str(EXAMPLE / "pyxcp_conf.py"), "-l", "ERROR"],
                              capture_output=True, text=True, timeout=300, env={**os.environ, **env})
         out, _ = rig.communicate(timeout=300)
+        if tgt is not None:
+            t_out, _ = tgt.communicate(timeout=300)
+            assert tgt.returncode == 0, t_out
     finally:
         rig.kill()
+        if tgt is not None:
+            tgt.kill()
     assert ses.returncode == 0, ses.stdout + ses.stderr
     assert rig.returncode == 0, out
     summary = json.loads(ses.stdout.strip().splitlines()[-1])
@@ -253,6 +269,18 @@ def test_hil_rig_lockstep_on_hil_uds_with_the_example_session_and_config(tmp_pat
     x = m["xcp"]
     assert x["hold"]["result"] == "daq started" and x["writes_log"][0]["name"] == "hgo.theta"
     assert m["ended"] == "completed" and x["a2l"] == "hgo_fig3_4.a2l"
+
+
+def test_hil_target_serves_xcp_beside_hil_bench(tmp_path):
+    """The virtual target started on its own (``hil target``, the plug-in issue's command) serves
+    XCP as in ``hil rig``: its record is in its own results (node-target.json)."""
+    channel = f"xcp{uuid.uuid4().hex[:8]}"
+    s, _ = run_example_session(_preset_with_xcp(hold=True), tmp_path, f"hil_uds:{channel}", "lockstep",
+                               {"HIL_XCP_INTERFACE": "hil_uds", "HIL_XCP_CHANNEL": channel}, 1.3, split=True)
+    d = s["daq"]
+    assert d["samples"] >= 1000 and d["k_first"] == 0 and d["k_steps"] == [4] and s["theta_written"] == 5000.0
+    x = json.loads((tmp_path / "tgt" / "node-target.json").read_text())["xcp"]
+    assert x["hold"]["result"] == "daq started" and x["writes_log"][0]["new"] == 5000.0 and x["dtos"] == d["samples"]
 
 
 @pytest.mark.slow
