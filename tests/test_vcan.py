@@ -223,10 +223,12 @@ def test_wall_clock_rig_on_vcan0_with_kernel_filters(tmp_path):
 
 def test_pyxcp_session_over_socketcan_against_hil_rig(tmp_path):
     """The example session with the shipped pyxcp config (SocketCAN vcan0, its defaults) against
-    ``hil rig --bus socketcan:vcan0`` in lockstep, held until the master starts DAQ."""
+    ``hil rig --bus socketcan:vcan0`` in lockstep, held until the master starts DAQ (0.25 s of DAQ:
+    the guest's one CPU runs the rig at a few percent of real time; the 1 s session is on hil_uds)."""
     from test_xcp_clients import _preset_with_xcp, run_example_session
-    s, m = run_example_session(_preset_with_xcp(hold=True), tmp_path, "socketcan:vcan0", "lockstep", {}, 1.3)
+    s, m = run_example_session(_preset_with_xcp(hold=True), tmp_path, "socketcan:vcan0", "lockstep", {}, 0.6,
+                               seconds=0.25)
     d = s["daq"]
     assert s["epk"]["a2l"] == s["epk"]["target"] and s["theta_written"] == 5000.0
-    assert d["samples"] >= 1000 and d["k_first"] == 0 and d["k_steps"] == [4] and d["ts_steps_ns"] == [1_000_000]
+    assert d["samples"] >= 250 and d["k_first"] == 0 and d["k_steps"] == [4] and d["ts_steps_ns"] == [1_000_000]
     assert m["xcp"]["writes_log"][0]["name"] == "hgo.theta" and m["ended"] == "completed"

@@ -216,7 +216,7 @@ def _rig(exp_path: Path, out: Path, bus: str, clock: str, duration: float) -> su
 
 
 def run_example_session(exp_text: str, tmp_path: Path, bus: str, clock: str, env: dict,
-                        duration: float, split: bool = False) -> tuple[dict, dict]:
+                        duration: float, split: bool = False, seconds: float = 1.0) -> tuple[dict, dict]:
     """``hil rig`` on ``bus`` (``split``: ``hil target`` and ``hil bench``) and the example session
     against it, as a user runs them; (the session's summary, the run's metrics.json)."""
     pytest.importorskip("pyxcp")
@@ -238,7 +238,8 @@ def run_example_session(exp_text: str, tmp_path: Path, bus: str, clock: str, env
         rig = _rig(exp_path, tmp_path / "run", bus, clock, duration)
     try:
         ses = subprocess.run([sys.executable, str(EXAMPLE / "hgo_theta_session.py"), "--a2l", str(a2l),
-                              "--theta", "5000", "-c", str(EXAMPLE / "pyxcp_conf.py"), "-l", "ERROR"],
+                              "--theta", "5000", "--seconds", str(seconds), "-c", str(EXAMPLE / "pyxcp_conf.py"),
+                              "-l", "ERROR"],
                              capture_output=True, text=True, timeout=300, env={**os.environ, **env})
         out, _ = rig.communicate(timeout=300)
         if tgt is not None:

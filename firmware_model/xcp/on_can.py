@@ -49,6 +49,12 @@ class XcpOnCan:
         self.hold_in_wall_time = True                # the run's wall time includes the wait (across processes)
         self.held: list[can.Message] = []
         self.frames_sent = 0
+        #: wall time (the bus's time stamps) from which the board serves; a command received before it
+        #: came while the board was starting, and its master has given up on it: answering it late
+        #: would put the master one answer behind (XCP on CAN has no counter), so it is dropped, as a
+        #: controller not yet on the bus never sees it. None: no such check (lockstep stamps).
+        self.serving_since: float | None = None
+        self.stale = 0
 
     def _logged(self, k: int, name: str, old: float, new: float) -> None:
         self.writes.append({"sample": k, "t": k * self.slave.T_s, "name": name, "old": old, "new": new})
@@ -63,6 +69,9 @@ class XcpOnCan:
 
     def on_command(self, msg: can.Message) -> None:
         """A command frame: the response, if the standard wants one."""
+        if self.serving_since is not None and msg.timestamp < self.serving_since:
+            self.stale += 1
+            return
         res = self.slave.command(bytes(msg.data))
         if res is not None:
             self._send(res, msg.timestamp)
@@ -92,7 +101,7 @@ class XcpOnCan:
         return self.hold_result is None
 
     def stats(self) -> dict[str, Any]:
-        out = {**self.slave.stats(), "frames_sent": self.frames_sent, "fd": self.fd,
+        out = {**self.slave.stats(), "frames_sent": self.frames_sent, "fd": self.fd, "stale_commands": self.stale,
                "writes_log": list(self.writes)}
         if self.hold:
             out["hold"] = {"result": self.hold_result or "still held", "waited_s": round(self.hold_waited, 3),

@@ -60,6 +60,8 @@ class TargetProcess(NodeProcess):
     def _loop(self) -> int:
         """Every frame as it comes, until the bench is done or gone, or this node is stopped."""
         node, app = self.node, self.node.app
+        if node.xcp is not None and self.a.interface == "socketcan":
+            node.xcp.serving_since = time.time()    # XCP commands queued while it started are dropped
         t0 = quiet = checked = time.monotonic()
         from_bench = self.ids_of("BENCH_")
         started, last, now = False, 0.0, t0
