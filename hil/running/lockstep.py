@@ -27,6 +27,9 @@ time, and one sample k is (:meth:`Lockstep.run_wired`):
     the measurement's channel up to its delivery, then target.poll(): the task of sample k
                            (its frames queued at the delivery plus the board's task time)
 
+An XCP master's session (:mod:`hil.running.xcp_session`) puts its frames on the bus at the
+start of each sample, stamped t_k (``inject``), in both schedules.
+
 Faults (``[[faults]]``) are a hook on this schedule, :class:`FaultHook`: it tells each node's
 :class:`~hil.running.faults.FaultyBus` the sample, stops a node at its stop time, and makes
 the bench poll and the recorder log every sample (a delayed frame may come due at any).
