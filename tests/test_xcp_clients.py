@@ -12,6 +12,7 @@ import json
 import logging
 import os
 import random
+import signal
 import struct
 import subprocess
 import sys
@@ -216,9 +217,12 @@ def _rig(exp_path: Path, out: Path, bus: str, clock: str, duration: float) -> su
 
 
 def run_example_session(exp_text: str, tmp_path: Path, bus: str, clock: str, env: dict,
-                        duration: float, split: bool = False, seconds: float = 1.0) -> tuple[dict, dict]:
+                        duration: float, split: bool = False, seconds: float = 1.0,
+                        stop: bool = False) -> tuple[dict, dict]:
     """``hil rig`` on ``bus`` (``split``: ``hil target`` and ``hil bench``) and the example session
-    against it, as a user runs them; (the session's summary, the run's metrics.json)."""
+    against it, as a user runs them; (the session's summary, the run's metrics.json). ``stop``: the
+    rig is stopped with Ctrl-C once the session is done (on the wall clock: a run long enough for
+    a session on a loaded machine, not waited for to its end)."""
     pytest.importorskip("pyxcp")
     pytest.importorskip("pya2l")
     exp_path = tmp_path / "hgo_xcp.toml"
@@ -241,6 +245,8 @@ def run_example_session(exp_text: str, tmp_path: Path, bus: str, clock: str, env
                               "--theta", "5000", "--seconds", str(seconds), "-c", str(EXAMPLE / "pyxcp_conf.py"),
                               "-l", "ERROR"],
                              capture_output=True, text=True, timeout=300, env={**os.environ, **env})
+        if stop:
+            rig.send_signal(signal.SIGINT)
         out, _ = rig.communicate(timeout=300)
         if tgt is not None:
             t_out, _ = tgt.communicate(timeout=300)
@@ -250,7 +256,7 @@ def run_example_session(exp_text: str, tmp_path: Path, bus: str, clock: str, env
         if tgt is not None:
             tgt.kill()
     assert ses.returncode == 0, ses.stdout + ses.stderr
-    assert rig.returncode == 0, out
+    assert rig.returncode == (130 if stop else 0), out
     summary = json.loads(ses.stdout.strip().splitlines()[-1])
     return summary, json.loads((tmp_path / "run" / "metrics.json").read_text())
 
@@ -287,8 +293,10 @@ def test_hil_target_serves_xcp_beside_hil_bench(tmp_path):
 @pytest.mark.slow
 def test_hil_rig_wall_clock_on_hil_uds_with_the_example_session(tmp_path):
     channel = f"xcp{uuid.uuid4().hex[:8]}"
-    s, m = run_example_session(_preset_with_xcp(), tmp_path, f"hil_uds:{channel}", "wall",
-                               {"HIL_XCP_INTERFACE": "hil_uds", "HIL_XCP_CHANNEL": channel}, 4.0)
+    text = _preset_with_xcp().replace("duration = 4.0", "duration = 60.0")
+    s, m = run_example_session(text, tmp_path, f"hil_uds:{channel}", "wall",
+                               {"HIL_XCP_INTERFACE": "hil_uds", "HIL_XCP_CHANNEL": channel}, 60.0, stop=True)
+    assert m["ended"] == "interrupted"
     d = s["daq"]
     # on the wall clock the target's samples are the bench's: DAQ still loses none of them
     assert d["samples"] >= 1000 and d["k_steps"] == [4] and d["ts_steps_ns"] == [1_000_000]
