@@ -63,7 +63,7 @@ def target_node(plan: RunPlan, bus: can.BusABC, codec: RigCodec, app: TargetAppl
 def xcp_slave(plan: RunPlan, bus: can.BusABC, codec: RigCodec, node: TargetNode) -> XcpOnCan:
     """The target's XCP slave on its bus (``[xcp]``), over the memory map of its application."""
     x = plan.xcp
-    mtu = 64 if x.fd else 8
+    mtu = x.mtu
     memory = target_memory(node.app, node)
     slave = XcpSlave(memory, board_events(plan.T_s), plan.T_s, max_cto=mtu, max_dto=mtu,
                      dto_rate=x.dto_rate, ident=a2l_name(plan.name), epk=epk_of(plan.name, memory))

@@ -77,6 +77,11 @@ class XcpSettings:
     hold: bool = False
     hold_timeout: float = 60.0
 
+    @property
+    def mtu(self) -> int:
+        """MAX_CTO = MAX_DTO: 64 bytes on CAN FD, 8 on classic CAN."""
+        return 64 if self.fd else 8
+
 
 @dataclass(frozen=True)
 class MetricsSettings:

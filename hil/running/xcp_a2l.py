@@ -23,7 +23,7 @@ def a2l_for(plan: RunPlan, codec: RigCodec | None = None) -> str:
     """The A2L text of the target the plan builds (its estimators, its board's events)."""
     codec = codec or RigCodec()
     app = nodes.application(plan)
-    mtu = 64 if plan.xcp.fd else 8
+    mtu = plan.xcp.mtu
     tables = {"task.state": {int(s): s.name for s in TargetState}, "task.fault": {int(f): f.name for f in TargetFault}}
     info = can_info(plan, codec)
     comment = (f"{plan.name}: board {plan.board.name} at {plan.board.f_s:g} Hz, XCP on CAN channel {info.channel} "
