@@ -141,7 +141,8 @@ def _preset_runs() -> list[tuple[str, Experiment]]:
     for name in presets():
         exp = hil.load_experiment(name)
         out.append((name, exp))
-        out.extend((f"{name}[{label}]", v) for label, _, v in exp.variants())
+        # every variant; of a Monte Carlo study draw 0 (the draws of the presets leave the bus alone)
+        out.extend((f"{name}[{label}]", v) for label, _, where, v in exp.iter_variants() if not where["draw"])
     return out
 
 

@@ -7,6 +7,7 @@ import sys
 from typing import Any
 
 from hil.cli.options import add_run_options, check_run_args, write_report_unless
+from hil.cli.sweep_options import add_sweep_options, check_sweep_args
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
@@ -19,6 +20,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
                         "with a cheaper copy; virtual: python-can's stock one)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_run_options(r, "--no-figures", "--no-report")
+    add_sweep_options(r)
     r.set_defaults(func=cmd_run)
     return r
 
@@ -29,19 +31,44 @@ def cmd_run(a: argparse.Namespace) -> int:
     from hil.running.inprocess import run_experiment
     exp = load_experiment(a.experiment)
     out = check_run_args(a, exp)
+    check_sweep_args(a, exp)
     kw = dict(trace_format=a.trace_format, seed=a.seed, signals_format=a.signals_format,
               duration=a.duration, interface=a.bus, figures=not a.no_figures)
     if exp.is_sweep:
-        from hil.running.sweep import run_sweep
-        print(f"{exp.name}: sweep of {len(exp.variants())} runs into {out}")
-        res = run_sweep(exp, out, progress=False, **kw)
-        write_report_unless(a, out)
-        print(f"  wrote {out / 'metrics.json'} ({res.summary['wall_time_s']:.1f} s)")
-        return 0
+        return _run_sweep(a, exp, out, kw)
     res = run_experiment(exp, out, progress=not a.no_progress and sys.stderr.isatty(), **kw)
     write_report_unless(a, out)
     _print_summary(exp.name, res.metrics)
     print(f"  wrote {res.trace}, {res.signals_path}, {out / 'metrics.json'}, {out / 'run.json'}")
+    return 0
+
+
+def _run_sweep(a: argparse.Namespace, exp: Any, out: Any, kw: dict[str, Any]) -> int:
+    """A sweep on the executor the options ask for; status 1 when a variant failed."""
+    from hil.cli.sweep_options import make_executor
+    from hil.running.sweep import run_sweep
+    print(f"{exp.name}: sweep of {exp.n_variants} runs into {out}")
+    executor = make_executor(a, exp.n_variants)
+    try:
+        ex = executor.describe()
+        if ex["mode"] != "in-process":
+            dash = executor.dashboard
+            workers = f"{ex['workers']} worker{'s' if ex['workers'] > 1 else ''}"
+            print(f"  on a Dask {ex['mode']} at {ex['address']} with {workers}"
+                  + (f"; dashboard {dash}" if dash else "") + f"; files {ex['storage']}")
+        sys.stdout.flush()
+        res = run_sweep(exp, out, executor=executor, progress=not a.no_progress and sys.stderr.isatty(), **kw)
+    finally:
+        executor.close()
+    write_report_unless(a, out)
+    for w in res.summary["execution"]["warnings"]:
+        print(f"  warning: {w}", file=sys.stderr)
+    print(f"  wrote {out / 'metrics.json'} ({res.summary['wall_time_s']:.1f} s)")
+    if res.failed:
+        print(f"hil: {len(res.failed)} of {exp.n_variants} runs failed: "
+              + "; ".join(f"{r['label']}: {r['error']}" for r in res.failed[:5])
+              + ("; ..." if len(res.failed) > 5 else "") + " (their NN_label/error.txt)", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -11,6 +11,7 @@ from typing import Any
 
 from dbc.layouts import LAYOUTS, LOGGING_MODES
 from dbc.protocol import RefMode
+from hil.experiment.monte_carlo import MonteCarlo
 from hil.experiment.schema import Bool, Num, Resolved, Str, StrList, Table, Windows
 from hil.experiment.sweeps import Grid, Variants
 
@@ -160,6 +161,7 @@ SCHEMA: dict[str, Any] = {
     "sweep": {
         "variants": (Variants(), []),
         "grid": (Grid(), {}),
+        "monte_carlo": (MonteCarlo(), {}),
     },
     "paper": (Table(), {}),
 }

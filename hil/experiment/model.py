@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,7 @@ from hil.experiment.power_stage import resolve_power_stage, resolve_u_dc
 from hil.experiment.profiles import with_profile
 from hil.experiment.schedule import ScheduleEntry, validate_faults, validate_schedule
 from hil.experiment.schema import validate
+from hil.experiment.sweeps import count as sweep_count
 from hil.experiment.sweeps import runs as sweep_runs
 from hil.experiment.sweeps import set_dotted
 
@@ -100,8 +102,10 @@ class Experiment:
         schedule = validate_schedule(sched_raw, cfg, source)
         exp = cls(cfg, schedule, source)
         exp._check_names()
-        if exp.is_sweep:
-            exp.variants()      # validate every variant now, not mid-sweep
+        if exp.is_sweep:        # validate the variants now, not mid-sweep (of a Monte Carlo study, draw 0)
+            for label, st, where in sweep_runs(exp.config["sweep"]):
+                if not where["draw"]:
+                    exp.variant(label, st)
         return exp
 
     def _check_names(self) -> None:
@@ -150,7 +154,12 @@ class Experiment:
     @property
     def is_sweep(self) -> bool:
         sw = self.config["sweep"]
-        return bool(sw["variants"] or sw["grid"])
+        return bool(sw["variants"] or sw["grid"] or sw["monte_carlo"])
+
+    @property
+    def n_variants(self) -> int:
+        """How many runs the sweep has (0 if not a sweep)."""
+        return sweep_count(self.config["sweep"]) if self.is_sweep else 0
 
     def variants(self) -> list[tuple[str, dict[str, Any], Experiment]]:
         """(label, settings, experiment) of each run of a sweep; [] if not a sweep.
@@ -159,9 +168,15 @@ class Experiment:
         ``"sensors.current_noise"``, ``"schedule.3.speed"`` for the 4th entry); each
         variant is revalidated, and its errors name the variant.
         """
-        return [(label, st, self._variant(label, st)) for label, st in sweep_runs(self.config["sweep"])]
+        return [(label, st, v) for label, st, _, v in self.iter_variants()]
 
-    def _variant(self, label: str, settings: dict[str, Any]) -> Experiment:
+    def iter_variants(self) -> Iterator[tuple[str, dict[str, Any], dict[str, Any], Experiment]]:
+        """(label, settings, where, experiment) of each run, built one at a time; ``where`` gives
+        the run's variant group and Monte Carlo draw (:func:`hil.experiment.sweeps.runs`)."""
+        for label, st, where in sweep_runs(self.config["sweep"]):
+            yield label, st, where, self.variant(label, st)
+
+    def variant(self, label: str, settings: dict[str, Any]) -> Experiment:
         """This experiment (not a sweep) with a run's settings, revalidated."""
         d = self.to_dict()
         d.pop("sweep")

@@ -1,4 +1,5 @@
-"""Sweeps: the [sweep] table's checkers (variants, grid) and its expansion into runs.
+"""Sweeps: the [sweep] table's checkers (variants, grid) and its expansion into runs (with
+the Monte Carlo draws of :mod:`hil.experiment.monte_carlo`).
 
 A run's settings are dotted keys into the experiment (``"target.model.R_s"``,
 ``"schedule.3.speed"`` for the 4th entry), applied to the resolved experiment with
@@ -8,8 +9,11 @@ A run's settings are dotted keys into the experiment (``"target.model.R_s"``,
 from __future__ import annotations
 
 import itertools
+import math
+from collections.abc import Iterator
 from typing import Any
 
+from hil.experiment import monte_carlo
 from hil.experiment.schema import kind
 
 
@@ -58,9 +62,9 @@ def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def runs(sweep: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
-    """(label, settings) of each run of a validated [sweep] table: the variants in order, then
-    the grid's product (labelled ``key=value, ...`` by the last part of each key)."""
+def points(sweep: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+    """(label, settings) of the variants in order, then of the grid's product (labelled
+    ``key=value, ...`` by the last part of each key)."""
     out: list[tuple[str, dict[str, Any]]] = [(v["label"], v["set"]) for v in sweep["variants"]]
     if sweep["grid"]:
         keys = list(sweep["grid"])
@@ -68,6 +72,33 @@ def runs(sweep: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
             st = dict(zip(keys, values, strict=True))
             out.append((", ".join(f"{k.split('.')[-1]}={v}" for k, v in st.items()), st))
     return out
+
+
+def count(sweep: dict[str, Any]) -> int:
+    """How many runs :func:`runs` yields."""
+    n_points = len(sweep["variants"]) + (math.prod(len(v) for v in sweep["grid"].values()) if sweep["grid"] else 0)
+    mc = sweep.get("monte_carlo") or {}
+    return max(n_points, 1 if mc else 0) * (mc["n"] if mc else 1)
+
+
+def runs(sweep: dict[str, Any]) -> Iterator[tuple[str, dict[str, Any], dict[str, Any]]]:
+    """(label, settings, where) of each run of a validated [sweep] table, one at a time (a
+    study of thousands of runs is never held in memory). ``where`` is ``{"group": the variant's
+    label or None, "draw": the Monte Carlo draw or None}``, and for a draw ``"point"``, the index
+    of its variant. With ``monte_carlo`` each variant (or
+    the experiment itself, without variants) runs its ``n`` draws, labelled ``LABEL #007``."""
+    mc = sweep.get("monte_carlo") or {}
+    base = points(sweep) or ([("", {})] if mc else [])
+    for point, (label, st) in enumerate(base):
+        if not mc:
+            yield label, st, {"group": None, "draw": None}
+            continue
+        width = len(str(mc["n"] - 1))
+        for i in range(mc["n"]):
+            drawn = monte_carlo.draw(mc, i)
+            drawn.update(st)        # a variant's own settings win over the draw's
+            yield (f"{label} #{i:0{width}d}" if label else f"#{i:0{width}d}", drawn,
+                   {"group": label or None, "point": point, "draw": i})
 
 
 def set_dotted(d: dict[str, Any], key: str, value: Any) -> None:

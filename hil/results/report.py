@@ -189,8 +189,21 @@ def _run_sections(run_dir: Path, run: dict, m: dict) -> list[str]:
 
 def _sweep_sections(run_dir: Path, m: dict) -> list[str]:
     parts = []
+    ex = m.get("execution") or {}
+    if ex:
+        parts.append(f"<p>{m.get('done', len(m['rows']))} of {m.get('runs', len(m['rows']))} runs "
+                     f"({html.escape(str(m.get('ended', 'completed')))}), {html.escape(str(ex.get('mode')))} "
+                     f"with {ex.get('workers')} worker(s), {m.get('wall_time_s', 0):.1f} s.</p>")
+    if m.get("failed"):
+        parts.append(f"<p class='warn'>{len(m['failed'])} run(s) failed: "
+                     f"{html.escape(', '.join(m['failed'][:20]))}; their errors are in the table and in "
+                     f"NN_label/error.txt.</p>")
+    if m.get("monte_carlo"):
+        parts += _monte_carlo_sections(m["monte_carlo"])
     rows = []
     for r in m["rows"]:
+        if r.get("error"):
+            rows.append([r["label"], "FAILED", r["error"], *[""] * 7])
         for name, e in r["errors"].items():
             rows.append([r["label"], name, e.get("speed_mean"), e.get("speed_std"), e.get("speed_mean_percent"),
                          e.get("flux_mean"), e.get("flux_std"), e.get("flux_mean_percent"),
@@ -201,13 +214,33 @@ def _sweep_sections(run_dir: Path, m: dict) -> list[str]:
     if m.get("paper"):
         parts.append("<h2>The paper's figures</h2>" + _table(
             ["item", "paper"], [[k, v] for k, v in m["paper"].items()], "paper"))
-    if (run_dir / "sweep.png").exists():
-        parts.append(_img(run_dir / "sweep.png", "sweep"))
+    from hil.results.sweep_figures import SWEEP_FIGURES
+    for f in SWEEP_FIGURES:
+        if (run_dir / f).exists():
+            parts.append(_img(run_dir / f, f[:-4]))
     links = "".join(f'<li><a href="{html.escape(r["dir"])}/report.html">{html.escape(r["label"])}</a></li>'
                     for r in m["rows"] if (run_dir / r["dir"] / "report.html").exists())
     if links:
         parts.append(f"<h2>Variant reports</h2><ul>{links}</ul>")
     return parts
+
+
+def _monte_carlo_sections(mc: dict) -> list[str]:
+    """The draws' design and, per variant and estimator, the statistics of the errors."""
+    vary = ", ".join(f"{k} ~ {next(iter(d))}{next(iter(d.values()))}" for k, d in mc["vary"].items())
+    head = (f"<h2>Monte Carlo: {mc['n']} draws, seed {mc['seed']}</h2><p>{html.escape(vary or 'the seed only')}"
+            f"{'; each draw its own noise seed' if mc['vary_seed'] else ''}; a draw loses the loop past "
+            f"{mc['lost_speed_error']:g} rad/s of speed error or when its run does not complete.</p>")
+    rows = []
+    for g in mc["statistics"]:
+        for name, e in g["estimators"].items():
+            w, p = e["speed_mean"], e["flux_mean"]
+            rows.append([g["group"] or "all", name, g["draws"], g["failed"], e["lost_rate"],
+                         w.get("mean"), w.get("std"), w.get("p5"), w.get("p95"),
+                         e["speed_rms"].get("p95"), p.get("mean"), p.get("std"), p.get("p5"), p.get("p95")])
+    return [head + _table(["variant", "estimator", "draws", "failed", "lost rate", "speed mean", "speed std",
+                           "speed p5", "speed p95", "speed rms p95", "flux mean", "flux std", "flux p5",
+                           "flux p95"], rows, "montecarlo")]
 
 
 def _page(title: str, parts: list[str]) -> str:
@@ -223,6 +256,9 @@ def write_report(run_dir: str | Path, draw_missing: bool = True) -> Path:
         raise HilError(f"{run_dir}: no such run directory")
     m = _load(run_dir, "metrics.json")
     if m.get("sweep"):
+        from hil.results.sweep_figures import SWEEP_FIGURES, draw_sweep_figures
+        if draw_missing and not any((run_dir / f).exists() for f in SWEEP_FIGURES):
+            draw_sweep_figures(m, run_dir)
         for r in m["rows"]:
             if (run_dir / r["dir"] / "metrics.json").exists():
                 write_report(run_dir / r["dir"], draw_missing)

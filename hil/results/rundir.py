@@ -240,7 +240,8 @@ def write_run_json(out: Path, run: dict[str, Any]) -> None:
 
 #: What a run (single or sweep) writes at the top of its directory, besides trace.* and signals.*.
 RUN_FILES = ("metrics.json", "run.json", "report.html", "experiment.json", "speed.png", "flux.png",
-             "currents.png", "torque.png", "duties.png", "sweep.png")
+             "currents.png", "torque.png", "duties.png", "sweep.png", "heatmap.png", "mc_bands.png",
+             "mc_cdf.png", "mc_scatter.png", "error.txt")
 _VARIANT_DIR = re.compile(r"^\d{2,}_")
 #: The files of hil rig's node processes (hil.running.handoff, hil.running.node*).
 NODE_FILES = frozenset({f"node-{r}{x}" for r in ("bench", "target", "manager", "bench+manager")

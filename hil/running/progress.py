@@ -29,6 +29,13 @@ class Progress:
         sys.stderr.write(f"\r{self.label} [{bar:<{width}}] {100 * frac:5.1f} %  eta {eta:5.1f} s")
         sys.stderr.flush()
 
+    def clear(self) -> None:
+        """Erase the bar's line (a line of text is printed where it was; the next update redraws it)."""
+        if self.enabled:
+            sys.stderr.write("\r\033[K")
+            self._last = -1.0
+            sys.stderr.flush()
+
     def close(self) -> None:
         if self.enabled:
             self.update(self.total)
