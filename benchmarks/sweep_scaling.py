@@ -21,6 +21,7 @@ import json
 import logging
 import os
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -68,16 +69,22 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--runs", type=int, default=8)
-    ap.add_argument("--duration", type=float, default=3.0)
+    ap.add_argument("--duration", type=float, default=3.0, help="s simulated per run, at least the preset's 3")
     a = ap.parse_args()
+    if a.duration < 3.0 or a.runs < 1 or a.repeats < 1:
+        ap.error("--duration is at least 3 s (the preset's schedule and window), --runs and --repeats at least 1")
     best: dict[int, list[float]] = {1: [1e9, 1e9], 2: [1e9, 1e9]}
+    pairs: list[tuple[float, float]] = []      # each repeat's (whole, sweep) speed-up
     with tempfile.TemporaryDirectory() as tmp:
         exp = sweep_file(Path(tmp), a.runs, a.duration)
         for k in range(a.repeats):
+            got = {}
             for w in (1, 2):
                 wall, sweep = one(exp, Path(tmp) / f"o{w}", w)
                 print(f"  repeat {k + 1}, {w} worker(s): whole process {wall:.1f} s, sweep {sweep:.1f} s", flush=True)
                 best[w] = [min(best[w][0], wall), min(best[w][1], sweep)]
+                got[w] = (wall, sweep)
+            pairs.append((got[1][0] / got[2][0], got[1][1] / got[2][1]))
     ms = overhead()
     run_s = best[1][1] / a.runs
     print(f"\n{a.runs} runs of {a.duration} s simulated (ECKF bench, 10 kHz), {os.cpu_count()} cores, "
@@ -86,6 +93,9 @@ def main() -> None:
     print(f"| whole process | {best[1][0]:.1f} s | {best[2][0]:.1f} s | {best[1][0] / best[2][0]:.2f}x |")
     print(f"| sweep (first task to last result) | {best[1][1]:.1f} s | {best[2][1]:.1f} s | "
           f"{best[1][1] / best[2][1]:.2f}x |")
+    med = [statistics.median(p[i] for p in pairs) for i in (0, 1)]
+    print(f"\neach repeat's speed-up, whole process: {', '.join(f'{p[0]:.2f}' for p in pairs)} (median {med[0]:.2f}); "
+          f"sweep: {', '.join(f'{p[1]:.2f}' for p in pairs)} (median {med[1]:.2f})")
     print(f"\nDask's round trip of a no-op task: {ms:.2f} ms, {100 * ms / 1e3 / run_s:.3f} % of a run "
           f"({run_s:.2f} s in process)")
 

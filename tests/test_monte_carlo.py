@@ -138,3 +138,28 @@ def test_a_trip_a_divergence_or_a_large_error_loses_the_loop_and_groups_are_by_v
     assert e["lost"] == 4 and e["lost_rate"] == pytest.approx(4 / 6)
     assert e["speed_mean"]["n"] == 2 and e["speed_mean"]["mean"] == pytest.approx(0.15)
     assert st[1]["estimators"]["e"]["lost"] == 0 and st[1]["estimators"]["e"]["speed_mean"]["ci95"] is None
+
+
+def test_the_figures_of_a_two_key_grid_with_and_without_draws(tmp_path):
+    """A 2 x 2 grid draws a heat map (of the means over the draws, with Monte Carlo), the draws'
+    CDFs, scatter and bands; a summary without estimators draws what it can, without failing."""
+    from hil.results.sweep_figures import draw_sweep_figures
+
+    def row(point, a, b, draw, w):
+        return {"label": f"a={a}, b={b} #{draw}", "point": point, "group": f"a={a}, b={b}", "draw": draw,
+                "set": {"seed": draw, "x.y": 0.1 * draw, "k.a": a, "k.b": b}, "ended": "completed",
+                "errors": {"e": {"speed_mean": w, "speed_rms": abs(w), "speed_max_abs": abs(w),
+                                 "flux_mean": w / 100, "flux_std": 0.0}}}
+    grid = [(1.0, 1.0), (1.0, 2.0), (2.0, 1.0), (2.0, 2.0)]
+    rows = [row(p, a, b, d, a * b + 0.1 * d) for p, (a, b) in enumerate(grid) for d in range(2)]
+    mc = {"n": 2, "seed": 1, "vary_seed": True, "lost_speed_error": 10.0, "vary": {"x.y": {"uniform": [0, 1]}},
+          "statistics": statistics(rows, 10.0)}
+    summary = {"experiment": "t", "rows": rows, "monte_carlo": mc}
+    made = {p.name for p in draw_sweep_figures(summary, tmp_path)}
+    assert made == {"mc_cdf.png", "mc_scatter.png", "mc_bands.png", "heatmap.png"}
+    plain = [{**r, "set": {"k.a": r["set"]["k.a"], "k.b": r["set"]["k.b"]}} for r in rows if r["draw"] == 0]
+    (tmp_path / "plain").mkdir()
+    assert {p.name for p in draw_sweep_figures({"experiment": "t", "rows": plain}, tmp_path / "plain")} == {
+        "heatmap.png"}
+    empty = [{**r, "errors": {}} for r in plain]
+    assert draw_sweep_figures({"experiment": "t", "rows": empty}, tmp_path / "plain") == []

@@ -33,7 +33,24 @@ def draw_sweep_figures(summary: Mapping[str, Any], out: Path) -> list[Path]:
         done += [cdf(rows, lost, out / "mc_cdf.png", title), scatter(rows, mc, lost, out / "mc_scatter.png", title)]
         if len(stats) > 1:
             done.append(bands(stats, out / "mc_bands.png", title))
+            done.append(heatmap(_means(rows, mc), out / "heatmap.png", f"{title}: means over the draws"))
     return [p for p in done if p is not None]
+
+
+def _means(rows: list[Mapping[str, Any]], mc: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """One row per variant of a Monte Carlo study: its own settings (not the drawn ones) and
+    each estimator's mean errors over the draws that kept the loop (a two-key grid's heat map)."""
+    drawn = set(mc["vary"]) | {"seed"}
+    by = {s.get("point"): s for s in mc["statistics"]}
+    out, seen = [], set()
+    for r in rows:
+        if r.get("point") in seen or r.get("point") not in by:
+            continue
+        seen.add(r.get("point"))
+        est = by[r["point"]]["estimators"]
+        out.append({"set": {k: v for k, v in r["set"].items() if k not in drawn},
+                    "errors": {n: {q: e[q].get("mean") for q, _ in ERRORS} for n, e in est.items()}})
+    return out
 
 
 def _names(rows: list[Mapping[str, Any]]) -> list[str]:

@@ -65,5 +65,6 @@ def statistics(rows: Sequence[dict[str, Any]], lost_speed_error: float) -> list[
             est[name] = {"lost": len(ran) - len(kept), "lost_rate": (len(ran) - len(kept)) / len(ran) if ran else None,
                          **{q: describe([r["errors"][name][q] for r in kept
                                          if r["errors"][name].get(q) is not None]) for q in QUANTITIES}}
-        out.append({"group": group, "draws": len(rs), "failed": len(rs) - len(ran), "estimators": est})
+        out.append({"group": group, "point": rs[0].get("point"), "draws": len(rs), "failed": len(rs) - len(ran),
+                    "estimators": est})
     return out
