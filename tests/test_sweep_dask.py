@@ -234,3 +234,16 @@ def test_a_refused_cluster_leaves_the_earlier_sweep_as_it_was(tmp_path):
     with pytest.raises(HilError, match="runs sensorless-hil-rig"):
         run_sweep(exp, tmp_path, executor=Refused(), log=_quiet)
     assert (tmp_path / "metrics.json").read_bytes() == before and (tmp_path / "00_a" / "trace.blf").exists()
+
+
+def test_without_dask_a_sweep_runs_in_process_and_says_so(tmp_path, monkeypatch, capsys):
+    import hil.running.sweep_exec as sweep_exec
+    monkeypatch.setattr(sweep_exec, "dask_available", lambda: False)
+    path = tmp_path / "sw.toml"
+    path.write_text(SWEEP_TOML.replace(', { label = "c", set = { seed = 2 } }', ""))
+    assert main(["run", str(path), "--out", str(tmp_path / "o"), "--no-report", "--no-figures"]) == 0
+    out = capsys.readouterr().out
+    assert "Dask is not installed (pip install '.[cluster]'): the runs go one after another in this process" in out
+    assert json.loads((tmp_path / "o" / "metrics.json").read_text())["execution"]["mode"] == "in-process"
+    assert main(["run", str(path), "--out", str(tmp_path / "p"), "--workers", "2"]) == 2
+    assert "--workers 2 needs Dask" in capsys.readouterr().err

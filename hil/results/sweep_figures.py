@@ -102,7 +102,7 @@ def cdf(rows: list[Mapping[str, Any]], lost_speed_error: float, out: Path, title
     if not names:
         return None
     groups = list(dict.fromkeys(r.get("point") for r in rows))[:MAX_CURVES]
-    label = {r.get("point"): r.get("group") for r in rows}
+    group_of = {r.get("point"): r.get("group") for r in rows}
     plt = _plt()
     fig, ax = plt.subplots(len(names), 2, figsize=(9, 3.2 * len(names)), squeeze=False)
     for i, n in enumerate(names):
@@ -110,12 +110,12 @@ def cdf(rows: list[Mapping[str, Any]], lost_speed_error: float, out: Path, title
             for g in groups:
                 x = np.sort([_value(r, n, q) for r in rows if r.get("point") == g and not lost(r, n, lost_speed_error)])
                 if x.size:
-                    ax[i, j].step(x, np.arange(1, x.size + 1) / x.size, where="post", label=label[g] or "all draws")
+                    ax[i, j].step(x, np.arange(1, x.size + 1) / x.size, where="post", label=group_of[g] or "all draws")
             ax[i, j].set_xlabel(label, fontsize=8)
             ax[i, j].set_ylabel("fraction of draws", fontsize=8)
             ax[i, j].set_title(n, fontsize=9)
             ax[i, j].grid(alpha=0.3)
-        if len(groups) > 1 or label[groups[0]]:
+        if len(groups) > 1 or group_of[groups[0]]:
             ax[i, 0].legend(fontsize=6)
     return _save(plt, fig, out, f"{title}: CDF of the errors over the draws")
 
