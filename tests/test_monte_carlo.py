@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from test_sweep import small_experiment
 
 from hil import Experiment, ExperimentError
 from hil.experiment.monte_carlo import MonteCarlo, draw
@@ -17,12 +18,7 @@ VARY = {"bench.as_built.R_R": {"normal": [1.0, 0.2]}, "sensors.current_noise": {
 
 
 def _base(**over):
-    d = {"name": "mc", "board": "DS1104", "motor": "wang2016", "duration": 0.3, "seed": 4,
-         "target": {"fluxing_time": 0.05, "estimators": ["current_model"], "report_timing": False},
-         "metrics": {"windows": {"w": [0.2, 0.3]}},
-         "schedule": [{"t": 0.0, "mode": "RUN", "flux": 0.5578, "speed": 0.0}, {"t": 0.1, "speed": 10.0}]}
-    d.update(over)
-    return d
+    return small_experiment(**{"seed": 4, **over})
 
 
 def test_draws_are_reproducible_and_do_not_depend_on_n():

@@ -10,7 +10,8 @@ from hil import Experiment, ExperimentError
 from hil.running.sweep import run_sweep
 
 
-def _base(**over):
+def small_experiment(**over):
+    """The current model on the HGO paper's motor, 0.3 s: a sweep's base that runs in about a second."""
     d = {"name": "sw", "board": "DS1104", "motor": "wang2016", "duration": 0.3,
          "target": {"fluxing_time": 0.05, "estimators": ["current_model"], "report_timing": False},
          "metrics": {"windows": {"w": [0.2, 0.3]}},
@@ -20,7 +21,7 @@ def _base(**over):
 
 
 def test_variants_and_grid_expand_and_validate():
-    exp = Experiment.from_dict(_base(sweep={
+    exp = Experiment.from_dict(small_experiment(sweep={
         "variants": [{"label": "noisy", "set": {"sensors.current_noise": 0.01}}],
         "grid": {"target.estimator_options.current_model.detune.R_R": [1.0, 2.0]}}))
     labels = [label for label, _, _ in exp.variants()]
@@ -29,18 +30,20 @@ def test_variants_and_grid_expand_and_validate():
     assert v.config["target"]["estimator_options"]["current_model"]["detune"]["R_R"] == 2.0
     assert v.name == "sw[R_R=2.0]" and not v.is_sweep
     with pytest.raises(ExperimentError, match=r"\[sweep\] 'bad'.*\[sensors\] current_nose: unknown key"):
-        Experiment.from_dict(_base(sweep={"variants": [{"label": "bad", "set": {"sensors.current_nose": 1}}]}))
+        Experiment.from_dict(small_experiment(
+            sweep={"variants": [{"label": "bad", "set": {"sensors.current_nose": 1}}]}))
     with pytest.raises(ExperimentError, match="distinct"):
-        Experiment.from_dict(_base(sweep={"variants": [{"label": "a", "set": {}}, {"label": "a", "set": {}}]}))
+        Experiment.from_dict(small_experiment(
+            sweep={"variants": [{"label": "a", "set": {}}, {"label": "a", "set": {}}]}))
     with pytest.raises(ExperimentError, match="non-empty array"):
-        Experiment.from_dict(_base(sweep={"grid": {"seed": 3}}))
+        Experiment.from_dict(small_experiment(sweep={"grid": {"seed": 3}}))
     with pytest.raises(ExperimentError, match=r"windows.*after the end"):
-        Experiment.from_dict(_base(metrics={"windows": {"w": [0.2, 0.5]}}))
+        Experiment.from_dict(small_experiment(metrics={"windows": {"w": [0.2, 0.5]}}))
 
 
 def test_sweep_runs_every_variant_and_summarises(tmp_path):
-    exp = Experiment.from_dict(_base(sweep={"grid": {"target.estimator_options.current_model.detune.R_R": [1.0, 2.0]}},
-                                     paper={"source": "test"}))
+    exp = Experiment.from_dict(small_experiment(
+        sweep={"grid": {"target.estimator_options.current_model.detune.R_R": [1.0, 2.0]}}, paper={"source": "test"}))
     res = run_sweep(exp, tmp_path, figures=True, log=lambda *a: None)
     summary = json.loads((tmp_path / "metrics.json").read_text())
     assert summary == json.loads(json.dumps(res.summary, default=float))
@@ -57,7 +60,7 @@ def test_sweep_runs_every_variant_and_summarises(tmp_path):
 def test_a_shortened_sweep_that_ends_before_its_window_reports_the_steady_state(tmp_path):
     """``--duration`` shorter than the summary's window: the variants run, the summary says
     which statistics it has (the steady state), no traceback."""
-    exp = Experiment.from_dict(_base(sweep={"variants": [{"label": "a", "set": {}},
+    exp = Experiment.from_dict(small_experiment(sweep={"variants": [{"label": "a", "set": {}},
                                                          {"label": "b", "set": {"seed": 2}}]}))
     res = run_sweep(exp, tmp_path, log=lambda *a: None, duration=0.15)
     rows = res.summary["rows"]

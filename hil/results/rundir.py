@@ -238,10 +238,10 @@ def write_run_json(out: Path, run: dict[str, Any]) -> None:
         raise OutputError(f"{path}: {exc.strerror or exc} (the run ended {run.get('ended')})") from None
 
 
-#: What a run (single or sweep) writes at the top of its directory, besides trace.* and signals.*.
+#: What a run (single or sweep) writes at the top of its directory, besides trace.*, signals.* and
+#: a sweep's figures (hil.results.sweep_figures.SWEEP_FIGURES).
 RUN_FILES = ("metrics.json", "run.json", "report.html", "experiment.json", "speed.png", "flux.png",
-             "currents.png", "torque.png", "duties.png", "sweep.png", "heatmap.png", "mc_bands.png",
-             "mc_cdf.png", "mc_scatter.png", "error.txt")
+             "currents.png", "torque.png", "duties.png", "error.txt")
 _VARIANT_DIR = re.compile(r"^\d{2,}_")
 #: The files of hil rig's node processes (hil.running.handoff, hil.running.node*).
 NODE_FILES = frozenset({f"node-{r}{x}" for r in ("bench", "target", "manager", "bench+manager")
@@ -260,6 +260,7 @@ def clear_outputs(out: Path) -> list[str]:
     the rig's own run.json, and then only the rig's own outputs: the files it names, and the
     variant directories that the old sweep's run.json lists. Returns the names removed."""
     from hil.results.formats import FORMATS
+    from hil.results.sweep_figures import SWEEP_FIGURES
     from hil.traces.recorder import TRACE_FORMATS
     try:
         old = json.loads((out / "run.json").read_text())
@@ -267,7 +268,7 @@ def clear_outputs(out: Path) -> list[str]:
         return []               # not a run directory of the rig's: nothing is touched
     if not isinstance(old, dict) or "command" not in old or "ended" not in old:
         return []
-    names = set(RUN_FILES) | {f"trace{x}" for x in TRACE_FORMATS.values()} | NODE_FILES
+    names = set(RUN_FILES) | set(SWEEP_FIGURES) | {f"trace{x}" for x in TRACE_FORMATS.values()} | NODE_FILES
     names |= {f"signals{f.SUFFIX}" for f in FORMATS.values()}
     names |= {f"signals{x}" for f in FORMATS.values() for x in f.SIDECARS}
     variants = {str(v) for v in old.get("variants", ()) if isinstance(v, str)}

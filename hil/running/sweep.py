@@ -29,7 +29,7 @@ from hil.experiment.sweeps import runs as sweep_runs
 from hil.results.rundir import clear_outputs, reserve_run_json, versions, write_run_json
 from hil.running.progress import Progress
 from hil.running.sweep_exec import InProcess, OnDask
-from hil.running.sweep_tasks import VariantResult, VariantTask, error_row, run_variant
+from hil.running.sweep_tasks import VariantResult, VariantTask, error_row, run_variant, write_error
 
 Executor = InProcess | OnDask
 
@@ -93,7 +93,7 @@ def run_sweep(exp: Experiment, out_dir: str | Path, *, figures: bool = False, lo
             except OutputError as exc:      # this run's files are lost: its row says so, the others go on
                 res = VariantResult(res.index, error=f"its files could not be written here: {exc}")
         if res.row is None:
-            _error_file(out / task.dir_name, res)
+            write_error(out / task.dir_name, res, overwrite=False)
         rows[res.index] = res.row if res.row is not None else error_row(task, res.error or "failed")
         bar.clear()
         log(_line(len(rows), n, rows[res.index]))
@@ -165,18 +165,6 @@ def _write_files(d: Path, files: dict[str, bytes]) -> None:
             p.write_bytes(data)
         except OSError as exc:
             raise OutputError(f"{p}: {exc.strerror or exc}") from None
-
-
-def _error_file(d: Path, res: VariantResult) -> None:
-    """``NN_label/error.txt`` of a run that failed, where its worker could not write one (a
-    refused draw, a task whose workers died, files that could not be written)."""
-    if (d / "error.txt").exists():
-        return
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-        (d / "error.txt").write_text(f"{res.error}\n" + (f"(on {res.host})\n\n{res.detail}" if res.host else ""))
-    except OSError:
-        pass        # the row carries the error
 
 
 def _summary(exp: Experiment, window: str | None, rows: list[dict[str, Any]], n: int, ended: str,

@@ -35,9 +35,6 @@ def dask_available() -> bool:
 class InProcess:
     """The variants one after another in this process; the files are written in place."""
 
-    workers = 1
-    shared = True
-
     def describe(self) -> dict[str, Any]:
         return {"mode": "in-process", "workers": 1}
 
@@ -76,8 +73,7 @@ class OnDask:
             raise HilError(f"cannot connect to {where}: {exc}") from None
         self.address = address
         self.shared = address is None if shared is None else shared
-        self.nthreads = dict(self.client.nthreads())
-        self.workers = len(self.nthreads)
+        self.workers = len(self.client.nthreads())
         if self.workers == 0:
             self.close()
             raise HilError(f"the Dask scheduler at {address} has no workers: start some with "

@@ -115,7 +115,7 @@ def run_variant(task: VariantTask, out_dir: str | None) -> VariantResult:
             res = VariantResult(task.index, error=f"{type(exc).__name__}: {exc}", detail=traceback.format_exc(),
                                 host=host)
         if res.error is not None:
-            _write_error(d, res)
+            write_error(d, res)
         if tmp is not None:
             res.files = {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
         return res
@@ -124,10 +124,16 @@ def run_variant(task: VariantTask, out_dir: str | None) -> VariantResult:
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _write_error(d: Path, res: VariantResult) -> None:
+def write_error(d: Path, res: VariantResult, overwrite: bool = True) -> None:
+    """``d/error.txt`` of a run that failed: its error, where it ran, its traceback. The client
+    writes one only where the worker could not (``overwrite=False``)."""
+    p = d / "error.txt"
+    if not overwrite and p.exists():
+        return
     try:
         d.mkdir(parents=True, exist_ok=True)
-        (d / "error.txt").write_text(f"{res.error}\n(on {res.host})\n\n{res.detail}")
+        where = f"(on {res.host})\n" if res.host else ""
+        p.write_text(f"{res.error}\n{where}" + (f"\n{res.detail}" if res.detail else ""))
     except OSError:
         pass        # the row still carries the error
 
