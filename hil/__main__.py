@@ -1,8 +1,6 @@
 """``python -m hil``: the ``hil`` command (guarded: Dask's spawned workers import this module)."""
 
-import sys
-
-from hil.cli import main
+from hil.cli import entry
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -6,6 +6,15 @@ gain needs its inverse (an explicit 2x2 inversion, "an ad hoc 2x2 inversion algo
 in the paper's Sec. 7). Noise covariances mapped from the ECKF's: Q5 = diag(q1, q1, q2, q2,
 q3), R5 = R I2 (a circular complex variance q splits into q/2 per real component; scaling
 Q and R together leaves the gain unchanged).
+
+Two paths, the option ``kernel``:
+
+- ``"python"``: ``measurement_update`` and ``time_update`` below, on lists of the full 5x5 P,
+  as the paper wrote the filter; the paper's computation-time comparison with the ECKF's dense
+  form is made on this path (``eckf_compute_time``, ``benchmarks/opcount.py``);
+- ``"numba"`` (the default ``"auto"`` when numba is installed): the same operations in the same
+  order, :func:`~firmware_model.estimators.kernels.ekf5_step`, compiled, on float64 arrays
+  (``tests/test_kernels.py`` checks both against each other).
 """
 
 from __future__ import annotations
@@ -14,6 +23,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from firmware_model.estimators.kernels import ekf5_step, kernel_for
 from firmware_model.machine_model import MotorModel
 
 
@@ -69,9 +79,11 @@ class EKF5:
     uses_speed_sensor = False
 
     def __init__(self, model: MotorModel, T_s: float, *, Q: Sequence[float] = (1.0, 1e-3, 10.0),
-                 R: float = 1.0, P0: Sequence[float] = (1.0, 1.0, 1.0), name: str | None = None) -> None:
+                 R: float = 1.0, P0: Sequence[float] = (1.0, 1.0, 1.0), kernel: str = "auto",
+                 name: str | None = None) -> None:
         if len(Q) != 3 or len(P0) != 3 or min(Q) < 0 or min(P0) < 0 or not R > 0:
             raise ValueError("ekf5: Q and P0 need 3 non-negative entries (current, flux, speed) and R > 0")
+        self._kernel, self.kernel = kernel_for(ekf5_step, kernel)
         self.T_s = T_s
         q1, q2, q3 = (float(q) for q in Q)
         self.Q = (q1, q1, q2, q2, q3)
@@ -82,22 +94,46 @@ class EKF5:
             self.name = name
         self.set_model(model)
         self.reset()
+        if self.kernel == "numba":          # compile (or load from the cache) now, not in the first sample
+            self.step(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            self.reset()
+        else:
+            self.step = self._step_reference     # type: ignore[method-assign]
 
     def set_model(self, model: MotorModel) -> None:
         self.model = model
         self.p = model.p
         self.c = model.euler(self.T_s)      # (a~11, f~1, a22, a~21, T_s), as the ECKF's
+        self._prm = (self.R, *self.c, *self.Q, float(self.p))   # ekf5_step's parameters
 
     def reset(self) -> None:
         self.x: list[float] = [0.0] * 5
         self.innovation = 0.0   # |y_k - C x_k|k-1| (A)
         self.P: list[list[float]] = [[self.P0[i] if i == j else 0.0 for j in range(5)] for i in range(5)]
+        if self.kernel == "numba":          # the kernel's state: x and P (row-major) as float64 arrays
+            import numpy as np
+            self._x = np.zeros(5)
+            self._P = np.array([v for row in self.P for v in row])
         self.w_m_hat = 0.0
         self.psi_alpha = 0.0
         self.psi_beta = 0.0
 
     def step(self, i_alpha: float, i_beta: float, u_alpha: float, u_beta: float,
              w_m_meas: float, theta_m_meas: float) -> None:
+        """One sample on the compiled kernel (:func:`~firmware_model.estimators.kernels.ekf5_step`)."""
+        self.w_m_hat, self.psi_alpha, self.psi_beta, self.innovation = self._kernel(
+            self._x, self._P, i_alpha, i_beta, u_alpha, u_beta, self._prm)
+
+    def state(self) -> tuple[list[float], list[list[float]]]:
+        """(x, P) as lists, whichever path runs."""
+        if self.kernel == "numba":
+            P = self._P.tolist()
+            return self._x.tolist(), [P[5 * i:5 * i + 5] for i in range(5)]
+        return list(self.x), [row[:] for row in self.P]
+
+    def _step_reference(self, i_alpha: float, i_beta: float, u_alpha: float, u_beta: float,
+                        w_m_meas: float, theta_m_meas: float) -> None:
+        """One sample as the paper writes it (``measurement_update``, ``time_update``)."""
         x, P = self.x, self.P
         self.innovation = math.hypot(i_alpha - x[0], i_beta - x[1])
         measurement_update(x, P, i_alpha, i_beta, self.R)

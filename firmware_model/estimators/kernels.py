@@ -22,7 +22,8 @@ from fastpath import kernel_for
 from firmware_model.machine_model import MotorModel
 from induction_motor.coefficients import t_model_coefficients
 
-__all__ = ["AdaptiveParams", "EckfParams", "HgoParams", "adaptive_step", "eckf_step", "hgo_step", "kernel_for"]
+__all__ = ["AdaptiveParams", "EckfParams", "HgoParams", "adaptive_step", "eckf_step", "ekf5_step", "hgo_step",
+           "kernel_for"]
 
 
 class EckfParams(NamedTuple):
@@ -290,3 +291,60 @@ def adaptive_step(ih: complex, psi: complex, w: float, I: float, y: complex, u: 
     I = I + T_s * K_i * eps
     w = K_p * eps + I
     return ih + T_s * di, psi + T_s * dpsi, w, I, innovation
+
+
+# -- EKF5 (Alonge et al. 2014's comparison): the 5th-order real EKF, eqs. (1)-(4) + d(omega)/dt = 0
+def ekf5_step(x, P, y0: float, y1: float, u0: float, u1: float, prm: tuple) -> tuple:
+    """One sample of :class:`~firmware_model.estimators.ekf5.EKF5`: its measurement update, then its
+    time update, on x (5 entries) and P (25, row-major), both updated in place (lists in Python,
+    float64 arrays compiled), with the operations of the reference ``measurement_update`` and
+    ``time_update`` in their order. ``prm`` = (R, a~11, f~1, a22, a~21, T_s, Q0..Q4, p); returns
+    (w_m_hat, psi_alpha_hat, psi_beta_hat, innovation) of this sample."""
+    R, a11t, f1t, a22, a21t, T, q0, q1, q2, q3, q4, p = prm
+    # measurement update, H = [I2 0]: S = P[:2,:2] + R I, K = P[:, :2] S^-1 (the 2x2 inverse)
+    e0 = y0 - x[0]
+    e1 = y1 - x[1]
+    innovation = math.hypot(e0, e1)
+    s00 = P[0] + R
+    s01 = P[1]
+    s10 = P[5]
+    s11 = P[6] + R
+    inv_det = 1.0 / (s00 * s11 - s01 * s10)
+    i00, i01, i10, i11 = s11 * inv_det, -s01 * inv_det, -s10 * inv_det, s00 * inv_det
+    r0 = (P[0], P[1], P[2], P[3], P[4])         # rows 0 and 1 of P before the update
+    r1 = (P[5], P[6], P[7], P[8], P[9])
+    for i in range(5):
+        k0 = P[5 * i] * i00 + P[5 * i + 1] * i10
+        k1 = P[5 * i] * i01 + P[5 * i + 1] * i11
+        x[i] = x[i] + k0 * e0 + k1 * e1
+        for j in range(5):
+            P[5 * i + j] = P[5 * i + j] - (k0 * r0[j] + k1 * r1[j])
+    w_m_hat = x[4] / p
+    psi_a, psi_b = x[2], x[3]
+    # time update: x = g(x, u), P = F P F^T + Q, F the 5x5 Jacobian
+    ia, ib, pa, pb, w = x[0], x[1], x[2], x[3], x[4]
+    f1a22 = f1t * a22
+    b = 1.0 - a22 * T
+    F = (a11t, 0.0, f1a22, f1t * w, f1t * pb,
+         0.0, a11t, -f1t * w, f1a22, -f1t * pa,
+         a21t, 0.0, b, -T * w, -T * pb,
+         0.0, a21t, T * w, b, T * pa,
+         0.0, 0.0, 0.0, 0.0, 1.0)
+    x[0] = a11t * ia + f1a22 * pa + f1t * w * pb + f1t * u0
+    x[1] = a11t * ib + f1a22 * pb - f1t * w * pa + f1t * u1
+    x[2] = a21t * ia + b * pa - T * w * pb
+    x[3] = a21t * ib + b * pb + T * w * pa
+    FP = [0.0] * 25
+    for i in range(5):
+        for j in range(5):
+            acc = 0.0
+            for k in range(5):
+                acc += F[5 * i + k] * P[5 * k + j]
+            FP[5 * i + j] = acc
+    Q = (q0, q1, q2, q3, q4)
+    for i in range(5):
+        for j in range(5):
+            P[5 * i + j] = (FP[5 * i] * F[5 * j] + FP[5 * i + 1] * F[5 * j + 1] + FP[5 * i + 2] * F[5 * j + 2]
+                            + FP[5 * i + 3] * F[5 * j + 3] + FP[5 * i + 4] * F[5 * j + 4])
+        P[6 * i] = P[6 * i] + Q[i]
+    return w_m_hat, psi_a, psi_b, innovation

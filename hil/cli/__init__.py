@@ -18,6 +18,8 @@ command leaves an earlier run directory or export file as it was.
 from __future__ import annotations
 
 import argparse
+import atexit
+import os
 import sys
 
 from dbc.codec import DbcError
@@ -72,5 +74,22 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def entry() -> None:
+    """The ``hil`` console script (and ``python -m hil``): :func:`main`, then a quick exit.
+
+    Once the command has returned, every file of the run is closed: the streams are flushed and
+    the atexit handlers run (logging, temporary files, libraries' own), and the process ends
+    without tearing down its objects one by one, which after the compiled kernels were loaded
+    costs about 0.3 s of numba's and LLVM's finalisers (measured; docs/performance.md)."""
+    status = main()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):   # a closed pipe (hil decode | head): nothing more to say
+            pass
+    atexit._run_exitfuncs()
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -24,6 +24,7 @@ from dbc import DBC_PATH
 from dbc.codec import RigCodec
 from hil.errors import OutputError
 from hil.results import metrics
+from hil.results.figure_worker import FigureWorker, FigureWorkerError
 from hil.results.signals import SignalTable, write_signals
 from hil.running.plan import RunPlan
 
@@ -108,13 +109,19 @@ def _bus(rec: RunRecord, sizes: dict, names: dict, sim_time: float, plan: Any) -
 
 def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, trace: Path,
                   trace_format: str, signals_format: str = "npz", figures: bool = False,
-                  dbc_path: str | Path = DBC_PATH) -> RunResult:
-    """Signals, metrics.json, run.json (and the figures) of a finished or interrupted run."""
+                  dbc_path: str | Path = DBC_PATH, drawer: FigureWorker | None = None) -> RunResult:
+    """Signals, metrics.json, run.json (and the figures) of a finished or interrupted run.
+
+    With a ``drawer`` (:mod:`hil.results.figure_worker`), the figures are drawn in its process
+    from the signals file while the metrics are computed here."""
     exp, board = plan.exp, plan.board
     T_s = board.T_s
     n_done = rec.samples
     sig = SignalTable(rec.tables, T_s, n_done, plan.calibration, dbc=dbc_path)   # columns built on demand
     sig_path, sig_error = _signals(out, sig, signals_format) if n_done else (None, None)
+    draw = figures and n_done > 1
+    if draw and drawer is not None and sig_path is not None:
+        drawer.ask(sig_path, out, rec.slots, exp.name)
     settle = plan.metrics.settle
     sim_time = n_done * T_s
     sizes = {c.frame_id: (c.length, c.is_fd) for c in codec.by_name.values()}
@@ -156,8 +163,8 @@ def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tra
         "command": sys.argv,
         "bus": rec.bus,
     }
-    if figures and n_done > 1:
-        _figures(sig, out, rec.slots, exp.name, (run, m))
+    if draw:
+        _figures(sig, out, rec.slots, exp.name, (run, m), drawer)
     if sig_error:
         run["signals_error"] = m["signals_error"] = sig_error
     write_run_json(out, run)            # first: into the space reserved at the start
@@ -200,9 +207,17 @@ def _signals(out: Path, sig: SignalTable, fmt: str) -> tuple[Path | None, str | 
         return None, f"{exc.filename or out / 'signals'}: {exc.strerror or exc}"
 
 
-def _figures(sig: SignalTable, out: Path, slots: tuple[str, ...], name: str, into: tuple[dict, ...]) -> None:
-    from hil.results.figures import run_figures
+def _figures(sig: SignalTable, out: Path, slots: tuple[str, ...], name: str, into: tuple[dict, ...],
+             drawer: FigureWorker | None = None) -> None:
+    """The figures: the drawer's if it drew them, else drawn here; an OSError goes into run.json."""
     try:
+        if drawer is not None:
+            try:
+                drawer.collect()
+                return
+            except FigureWorkerError:
+                pass
+        from hil.results.figures import run_figures
         run_figures(sig, out, slots, name)
     except OSError as exc:
         for d in into:

@@ -36,6 +36,7 @@ from hil.experiment import Experiment
 from hil.interfaces.virtual import WIRES
 from hil.interfaces.wire import Wires
 from hil.results.bustiming import bus_timing
+from hil.results.figure_worker import FigureWorker
 from hil.results.rundir import RunRecord, RunResult, clear_outputs, reserve_run_json, write_results
 from hil.results.signals import check_format
 from hil.running import nodes
@@ -115,8 +116,13 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         reserve_run_json(out, exp)
     except OSError as exc:
         raise HilError(f"cannot create the output directory {out}: {exc}") from None
-    return _InProcessRun(plan, codec, out, interface, trace_format, xcp_client).run(
-        signals_format, figures, progress, dbc_path)
+    drawer = FigureWorker() if figures and plan.n > 1 else None    # loads matplotlib during the loop
+    try:
+        return _InProcessRun(plan, codec, out, interface, trace_format, xcp_client).run(
+            signals_format, figures, progress, dbc_path, drawer)
+    finally:
+        if drawer is not None:
+            drawer.close()
 
 
 class _InProcessRun:
@@ -184,7 +190,8 @@ class _InProcessRun:
                 b.shutdown()
             WIRES.pop(self.channel, None)
 
-    def run(self, signals_format: str, figures: bool, progress: bool, dbc_path: str | Path) -> RunResult:
+    def run(self, signals_format: str, figures: bool, progress: bool, dbc_path: str | Path,
+            drawer: FigureWorker | None = None) -> RunResult:
         plan = self.plan
         hook = FaultHook(self.wrapped, plan.faults, plan.T_s) if self.wrapped else None
         xs = self.xcp
@@ -233,7 +240,7 @@ class _InProcessRun:
         wall, cpu = time.perf_counter() - wall0 - self.not_run_s, time.process_time() - cpu0
         rec = self._record(loop.k, ended, error, wall, cpu, started)
         res = write_results(self.out, plan, rec, self.codec, self.trace, self.trace_format, signals_format,
-                            figures, dbc_path)
+                            figures, dbc_path, drawer)
         _raise_for(ended, error, plan.name, loop.k, self.out)
         if xs is not None and xs.error is not None:
             raise xs.error

@@ -1,0 +1,122 @@
+"""Figures drawn fast and faithfully (issue 19): the min/max envelope keeps what a figure must
+show, and the figure worker draws them beside the run, or the run draws them itself."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hil import load_experiment
+from hil.results import figure_worker
+from hil.results.envelope import Envelope
+from hil.running.inprocess import run_experiment
+
+FIGS = ("speed.png", "flux.png", "currents.png", "torque.png", "duties.png")
+
+
+def _table(n: int = 50_003, T_s: float = 1e-4) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(3)
+    t = np.arange(n) * T_s
+    a = np.sin(2 * np.pi * 50 * t) + 0.01 * rng.standard_normal(n)   # a 50 Hz current with noise
+    a[12_345] = 7.5                                                   # a one-sample spike
+    b = 0.9 * a + 0.2 * np.cos(2 * np.pi * 3 * t)
+    b[40_000] = -6.0
+    return {"t": t, "a": a, "b": b}
+
+
+class _Blocked:
+    """A SignalTable's reading interface (blocks of an odd size, bins split across them)."""
+
+    def __init__(self, cols: dict[str, np.ndarray], block: int, T_s: float) -> None:
+        self.cols, self.block, self.T_s = cols, block, T_s
+        self.n = len(cols["t"])
+
+    def __contains__(self, key: object) -> bool:
+        return key in self.cols
+
+    def blocks(self, keys):
+        for k0 in range(0, self.n, self.block):
+            yield k0, {k: self.cols[k][k0:k0 + self.block] for k in keys}
+
+
+def test_the_envelope_keeps_every_extreme_and_the_time_order():
+    d = _table()
+    env = Envelope(d, bins=500)
+    for key in ("a", "b"):
+        x, y = env.xy(key)
+        assert len(x) <= 1000 and np.all(np.diff(x) >= 0)
+        assert y.max() == d[key].max() and y.min() == d[key].min()
+        # each point is a sample of the column, at its own time
+        idx = np.rint(x / 1e-4).astype(int)
+        assert np.array_equal(d[key][idx], y)
+    x, y = env.xy("a")
+    assert x[np.argmax(y)] == pytest.approx(12_345e-4)
+    # striding every 100th sample, as before, loses the spike
+    assert d["a"][::100].max() < 1.1
+
+
+def test_an_error_is_enveloped_after_the_difference_not_before():
+    d = _table()
+    _x, y = Envelope(d, bins=400).xy("a", minus="b")
+    e = d["a"] - d["b"]
+    assert y.max() == e.max() and y.min() == e.min()
+
+
+def test_a_table_read_by_blocks_gives_the_same_envelope_as_whole_columns():
+    d = _table()
+    whole = Envelope(d, bins=300)
+    for block in (777, 4096, 50_003, 10**6):
+        blocked = Envelope(_Blocked(d, block, 1e-4), bins=300)
+        for key, minus in (("a", None), ("b", None), ("a", "b")):
+            xw, yw = whole.xy(key, minus)
+            xb, yb = blocked.xy(key, minus)
+            assert np.allclose(xw, xb, rtol=0, atol=1e-12) and np.array_equal(yw, yb)
+
+
+def test_a_short_table_is_drawn_whole():
+    d = {k: v[:1500] for k, v in _table().items()}
+    x, y = Envelope(d, bins=1000).xy("a")
+    assert np.array_equal(x, d["t"]) and np.array_equal(y, d["a"])
+
+
+def test_the_figure_worker_draws_a_runs_figures(tmp_path):
+    run_experiment(load_experiment("hgo_sensored_step").truncated(0.3), tmp_path / "a", figures=False)
+    w = figure_worker.FigureWorker()
+    w.ask(tmp_path / "a" / "signals.npz", tmp_path / "a", ["HGO", "adaptive"], "t")
+    paths = w.collect()
+    assert sorted(p.name for p in paths) == sorted(FIGS)
+    assert all((tmp_path / "a" / f).stat().st_size > 10_000 for f in FIGS)
+    w.close()
+
+
+def test_a_worker_that_cannot_read_the_signals_says_so(tmp_path):
+    w = figure_worker.FigureWorker()
+    w.ask(tmp_path / "nowhere.npz", tmp_path, [], "t")
+    with pytest.raises((figure_worker.FigureWorkerError, OSError)):
+        w.collect()
+
+
+def test_an_unasked_worker_stops_at_once():
+    w = figure_worker.FigureWorker()
+    proc = w.proc
+    w.close()
+    assert proc.returncode == 0
+
+
+@pytest.mark.parametrize("broken", ["no process", "dies"])
+def test_the_run_draws_its_figures_itself_when_the_worker_fails(tmp_path, monkeypatch, broken):
+    real = figure_worker.FigureWorker.__init__
+
+    def init(self):
+        real(self)
+        if broken == "no process":
+            self.proc.kill()
+            self.proc.wait()
+            self.proc = None
+        else:
+            self.proc.kill()
+
+    monkeypatch.setattr(figure_worker.FigureWorker, "__init__", init)
+    res = run_experiment(load_experiment("eckf_sensored_step").truncated(0.2), tmp_path / "r", figures=True)
+    assert all((tmp_path / "r" / f).stat().st_size > 10_000 for f in FIGS)
+    assert "figures_error" not in res.run
