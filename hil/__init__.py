@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
-from hil.errors import ExperimentError, HilError
-from hil.experiment import Experiment, ScheduleEntry
+import time
+
+T_START = time.perf_counter()   # the rig's first import: where the start-up of a `hil` command begins
+
+from hil.errors import ExperimentError, HilError  # noqa: E402
+from hil.experiment import Experiment, ScheduleEntry  # noqa: E402
 
 __all__ = ["Experiment", "ExperimentError", "HilError", "ScheduleEntry", "load_experiment",
            "run_experiment"]

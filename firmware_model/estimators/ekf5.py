@@ -106,14 +106,27 @@ class EKF5:
         self.c = model.euler(self.T_s)      # (a~11, f~1, a22, a~21, T_s), as the ECKF's
         self._prm = (self.R, *self.c, *self.Q, float(self.p))   # ekf5_step's parameters
 
+    @property
+    def x(self) -> Any:
+        """The state (i_alpha, i_beta, psi_alpha, psi_beta, omega): a list, or the kernel's array."""
+        return self._x
+
+    @x.setter
+    def x(self, value: Sequence[float]) -> None:
+        if self.kernel == "numba":
+            self._x[:] = value
+        else:
+            self._x = [float(v) for v in value]
+
     def reset(self) -> None:
-        self.x: list[float] = [0.0] * 5
         self.innovation = 0.0   # |y_k - C x_k|k-1| (A)
         self.P: list[list[float]] = [[self.P0[i] if i == j else 0.0 for j in range(5)] for i in range(5)]
         if self.kernel == "numba":          # the kernel's state: x and P (row-major) as float64 arrays
             import numpy as np
-            self._x = np.zeros(5)
+            self._x: Any = np.zeros(5)
             self._P = np.array([v for row in self.P for v in row])
+        else:
+            self._x = [0.0] * 5
         self.w_m_hat = 0.0
         self.psi_alpha = 0.0
         self.psi_beta = 0.0

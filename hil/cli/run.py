@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from typing import Any
 
 from hil.cli.options import add_run_options, check_run_args, write_report_unless
@@ -36,11 +37,25 @@ def cmd_run(a: argparse.Namespace) -> int:
               duration=a.duration, interface=a.bus, figures=not a.no_figures)
     if exp.is_sweep:
         return _run_sweep(a, exp, out, kw)
+    t_run = time.perf_counter()
     res = run_experiment(exp, out, progress=not a.no_progress and sys.stderr.isatty(), **kw)
+    t_report = time.perf_counter()
     write_report_unless(a, out)
     _print_summary(exp.name, res.metrics)
+    _print_process(res.metrics.get("process", {}), t_run, t_report)
     print(f"  wrote {res.trace}, {res.signals_path}, {out / 'metrics.json'}, {out / 'run.json'}")
     return 0
+
+
+def _print_process(p: dict[str, float], t_run: float, t_report: float) -> None:
+    """Where the command's wall time went: start-up (imports, the experiment loaded), building the
+    nodes (the kernels loaded), the loop, the results (signals, metrics, figures), the report."""
+    from hil import T_START
+    now = time.perf_counter()
+    if p:
+        print(f"  process {now - T_START:.2f} s: start-up {t_run - T_START:.2f}, build {p['build_s']:.2f}, "
+              f"loop {p['loop_s']:.2f}, results {p.get('results_s', 0.0):.2f} (figures "
+              f"{p.get('figures_s', 0.0):.2f}), report {now - t_report:.2f}")
 
 
 def _run_sweep(a: argparse.Namespace, exp: Any, out: Any, kw: dict[str, Any]) -> int:

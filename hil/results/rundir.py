@@ -12,6 +12,7 @@ import platform
 import re
 import shutil
 import sys
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -114,16 +115,14 @@ def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tra
 
     With a ``drawer`` (:mod:`hil.results.figure_worker`), the figures are drawn in its process
     from the signals file while the metrics are computed here."""
-    exp, board = plan.exp, plan.board
+    t0 = time.perf_counter()
+    exp, board, n_done = plan.exp, plan.board, rec.samples
     T_s = board.T_s
-    n_done = rec.samples
     sig = SignalTable(rec.tables, T_s, n_done, plan.calibration, dbc=dbc_path)   # columns built on demand
     sig_path, sig_error = _signals(out, sig, signals_format) if n_done else (None, None)
-    draw = figures and n_done > 1
-    if draw and drawer is not None and sig_path is not None:
+    if (draw := figures and n_done > 1) and drawer is not None and sig_path is not None:
         drawer.ask(sig_path, out, rec.slots, exp.name)
-    settle = plan.metrics.settle
-    sim_time = n_done * T_s
+    settle, sim_time = plan.metrics.settle, n_done * T_s
     sizes = {c.frame_id: (c.length, c.is_fd) for c in codec.by_name.values()}
     names = {c.frame_id: c.name for c in codec.by_name.values()}
     m: dict[str, Any] = {
@@ -144,7 +143,26 @@ def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tra
         **rec.extra,
     }
     _xcp(out, plan, rec, m)
-    run = {
+    run = _run_json(plan, rec, trace, trace_format, sig_path, dbc_path)
+    t_fig = time.perf_counter()
+    if draw:
+        _figures(sig, out, rec.slots, exp.name, (run, m), drawer)
+    if "process" in m:      # where the results' time went (the report's comes after: the CLI says it)
+        m["process"].update(figures_s=time.perf_counter() - t_fig, results_s=time.perf_counter() - t0)
+    if sig_error:
+        run["signals_error"] = m["signals_error"] = sig_error
+    write_run_json(out, run)            # first: into the space reserved at the start
+    _write_metrics(out, m)
+    if sig_error and rec.ended != "write_error":    # (a run stopped by a write error says that first)
+        raise OutputError(f"writing the signals: {sig_error}; the trace and run.json are in {out}")
+    return RunResult(out, trace, sig_path, m, run, sig)
+
+
+def _run_json(plan: RunPlan, rec: RunRecord, trace: Path, trace_format: str, sig_path: Path | None,
+              dbc_path: str | Path) -> dict[str, Any]:
+    """run.json's content: what was run, on what, how it ended."""
+    exp, board, n_done = plan.exp, plan.board, rec.samples
+    return {
         "experiment": exp.to_dict(),
         "source": exp.source,
         "seed": exp.seed,
@@ -163,15 +181,6 @@ def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tra
         "command": sys.argv,
         "bus": rec.bus,
     }
-    if draw:
-        _figures(sig, out, rec.slots, exp.name, (run, m), drawer)
-    if sig_error:
-        run["signals_error"] = m["signals_error"] = sig_error
-    write_run_json(out, run)            # first: into the space reserved at the start
-    _write_metrics(out, m)
-    if sig_error and rec.ended != "write_error":    # (a run stopped by a write error says that first)
-        raise OutputError(f"writing the signals: {sig_error}; the trace and run.json are in {out}")
-    return RunResult(out, trace, sig_path, m, run, sig)
 
 
 def _xcp(out: Path, plan: RunPlan, rec: RunRecord, m: dict[str, Any]) -> None:

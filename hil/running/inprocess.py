@@ -118,8 +118,10 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         raise HilError(f"cannot create the output directory {out}: {exc}") from None
     drawer = FigureWorker() if figures and plan.n > 1 else None    # loads matplotlib during the loop
     try:
-        return _InProcessRun(plan, codec, out, interface, trace_format, xcp_client).run(
-            signals_format, figures, progress, dbc_path, drawer)
+        t0 = time.perf_counter()
+        r = _InProcessRun(plan, codec, out, interface, trace_format, xcp_client)
+        r.build_s = time.perf_counter() - t0
+        return r.run(signals_format, figures, progress, dbc_path, drawer)
     finally:
         if drawer is not None:
             drawer.close()
@@ -168,6 +170,7 @@ class _InProcessRun:
         if self.xcp is not None and self.wires is not None:
             self.wires.names[id(self.xcp.bus)] = "xcp master"
         self.not_run_s = 0.0        # wall time waiting for an XCP master (the hold, the session's end)
+        self.build_s = 0.0          # building the nodes (kernels loaded), set by run_experiment
         x = self.target.xcp
         if x is not None and x.hold and xcp_client is None:
             # nothing can reach the in-process bus but a session function: no master to wait for
@@ -238,7 +241,10 @@ class _InProcessRun:
                 error = error or str(exc)
             bar.close()
         wall, cpu = time.perf_counter() - wall0 - self.not_run_s, time.process_time() - cpu0
+        t_end = time.perf_counter()
         rec = self._record(loop.k, ended, error, wall, cpu, started)
+        rec.extra["process"] = {"build_s": self.build_s, "loop_s": wall,
+                                "record_s": time.perf_counter() - t_end}
         res = write_results(self.out, plan, rec, self.codec, self.trace, self.trace_format, signals_format,
                             figures, dbc_path, drawer)
         _raise_for(ended, error, plan.name, loop.k, self.out)
