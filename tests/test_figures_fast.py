@@ -120,3 +120,13 @@ def test_the_run_draws_its_figures_itself_when_the_worker_fails(tmp_path, monkey
     res = run_experiment(load_experiment("eckf_sensored_step").truncated(0.2), tmp_path / "r", figures=True)
     assert all((tmp_path / "r" / f).stat().st_size > 10_000 for f in FIGS)
     assert "figures_error" not in res.run
+
+
+def test_a_png_the_worker_cannot_write_is_an_oserror_of_the_run(tmp_path):
+    """Both drawing processes' write errors come back as OSError (run.json's figures_error)."""
+    run_experiment(load_experiment("hgo_sensored_step").truncated(0.2), tmp_path / "a", figures=False)
+    (tmp_path / "file").write_text("not a directory")
+    w = figure_worker.FigureWorker()
+    w.ask(tmp_path / "a" / "signals.npz", tmp_path / "file", ["HGO"], "t")
+    with pytest.raises(OSError):
+        w.collect()

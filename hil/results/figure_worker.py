@@ -24,6 +24,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 REPLY_TIMEOUT_S = 300.0     # drawing a long run's figures: minutes would mean a hung worker
 
@@ -92,6 +93,44 @@ class FigureWorker:
                 proc.wait()
 
 
+SECOND_HALF = ("currents.png", "torque.png", "duties.png")     # drawn by the fork: about half the time
+
+
+def _draw_in_two(sig: Any, req: dict) -> list[Path]:
+    """The figures in two processes (this one and a fork of it, matplotlib loaded in both), on
+    the machine's two cores: the run's own process only waits meanwhile. The fork's error, if
+    any, is raised here (the run then draws the figures itself)."""
+    from hil.results.figures import RUN_FIGURES, run_figures
+    first = [n for n in RUN_FIGURES if n not in SECOND_HALF]
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:                        # the fork: its half, then its answer on the pipe
+        os.close(r)
+        try:
+            got = {"paths": [str(p) for p in run_figures(sig, req["out"], req["slots"], req["title"],
+                                                         only=SECOND_HALF)]}
+        except OSError as exc:
+            got = {"oserror": [exc.errno, exc.strerror or str(exc), str(exc.filename) if exc.filename else None]}
+        except BaseException as exc:    # reported to the parent, whatever it was
+            got = {"error": f"{type(exc).__name__}: {exc}"}
+        with os.fdopen(w, "w") as f:
+            f.write(json.dumps(got))
+        os._exit(0)
+    os.close(w)
+    try:
+        mine = run_figures(sig, req["out"], req["slots"], req["title"], only=first)
+    finally:
+        with os.fdopen(r) as f:
+            text = f.read()
+        os.waitpid(pid, 0)
+    got = json.loads(text) if text else {"error": "the second drawing process died"}
+    if "oserror" in got:
+        raise OSError(*got["oserror"])
+    if "error" in got:
+        raise RuntimeError(got["error"])
+    return mine + [Path(p) for p in got["paths"]]
+
+
 def _serve() -> None:
     """The child: load matplotlib, answer one request on stdin with one JSON line on stdout."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent's Ctrl-C: its figures are still wanted
@@ -105,7 +144,8 @@ def _serve() -> None:
     t0 = time.perf_counter()
     try:
         sig = read_signals(req["signals"])
-        paths = run_figures(sig, req["out"], req["slots"], req["title"])
+        paths = _draw_in_two(sig, req) if hasattr(os, "fork") else run_figures(
+            sig, req["out"], req["slots"], req["title"])
         reply = {"paths": [str(p) for p in paths], "draw_s": time.perf_counter() - t0}
     except OSError as exc:
         reply = {"oserror": {"errno": exc.errno, "strerror": exc.strerror or str(exc),

@@ -43,22 +43,24 @@ def warm_up() -> None:
     _save(plt, fig, io.BytesIO(), "warm-up")
 
 
+RUN_FIGURES = ("speed.png", "flux.png", "currents.png", "torque.png", "duties.png")
+
+
 def run_figures(sig: Mapping[str, np.ndarray], out_dir: str | Path, slots: Sequence[str],
-                title: str = "", bins: int = BINS) -> list[Path]:
+                title: str = "", bins: int = BINS, only: Sequence[str] | None = None) -> list[Path]:
     """The figures of one run (at most its first two estimator slots) as PNGs in ``out_dir``:
-    speed.png, flux.png, currents.png, torque.png, and duties.png if the run has the duties."""
+    speed.png, flux.png, currents.png, torque.png, and duties.png if the run has the duties
+    (those of ``only``, when given: the figure worker shares them between two processes)."""
     plt = _plt()
     out = Path(out_dir)
     env = Envelope(sig, bins)
     slots = list(slots)[:2]
     has = [n for n, (w, _) in zip(slots, SLOT_COLUMNS, strict=False) if w in env]
-    paths = [_save(plt, _speed_figure(plt, env, has), out / "speed.png", title),
-             _save(plt, _flux_figure(plt, env, has), out / "flux.png", title),
-             _save(plt, _currents_figure(plt, env), out / "currents.png", title),
-             _save(plt, _torque_figure(plt, env), out / "torque.png", title)]
+    draw = {"speed.png": lambda: _speed_figure(plt, env, has), "flux.png": lambda: _flux_figure(plt, env, has),
+            "currents.png": lambda: _currents_figure(plt, env), "torque.png": lambda: _torque_figure(plt, env)}
     if "Pwm_DutyA" in env:
-        paths.append(_save(plt, _duties_figure(plt, env), out / "duties.png", title))
-    return paths
+        draw["duties.png"] = lambda: _duties_figure(plt, env)
+    return [_save(plt, make(), out / name, title) for name, make in draw.items() if only is None or name in only]
 
 
 DPI = 110
