@@ -10,6 +10,7 @@ the extremes kept), for drawing only.
 
 from __future__ import annotations
 
+import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -34,7 +35,6 @@ def _plt() -> Any:
 def warm_up() -> None:
     """Import matplotlib and draw one small figure (fonts, text layout, the PNG encoder: the
     first figure's own costs), for a process that will draw a run's figures later."""
-    import io
     plt = _plt()
     fig, ax = plt.subplots(2, 1, figsize=(2, 2), sharex=True)
     ax[0].plot([0, 1], [0, 1], "k--", lw=1, label="a")
@@ -75,7 +75,8 @@ def _save(plt: Any, fig: Figure, p: Any, title: str, fontsize: int = 10) -> Any:
     fig.suptitle(title, fontsize=fontsize)
     w, h = fig.get_size_inches()
     fig.subplots_adjust(left=0.85 / w, right=1 - 0.15 / w, bottom=0.5 / h, top=1 - 0.4 / h, hspace=0.12)
-    fig.savefig(p, dpi=DPI, pil_kwargs={"compress_level": PNG_COMPRESSION})
+    png = isinstance(p, io.BytesIO) or str(p).lower().endswith(".png")      # hil plot may ask for SVG or PDF
+    fig.savefig(p, dpi=DPI, **({"pil_kwargs": {"compress_level": PNG_COMPRESSION}} if png else {}))
     plt.close(fig)
     return p
 
