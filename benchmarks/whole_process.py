@@ -11,10 +11,10 @@ worktree add /tmp/before COMMIT``) runs with the same interpreter and packages.
 
 Start-up split, in fresh processes: the interpreter alone; importing what ``hil run`` imports;
 building a bench and a target (numba's initialisation and the kernels loaded from its cache, or
-nothing without numba); and a 10 ms run as a whole process. The results phase of a 10 s run
-(signals, metrics, figures and report) is the difference between the whole process with its
-outputs and the same run with ``--no-figures --no-report``. A 20 ms run of each preset in each
-version first fills numba's cache of that checkout.
+nothing without numba); and a 10 ms run as a whole process. The figures and the report of a
+10 s run are timed inside its ``hil run`` process (the run's figure step: drawing them, or
+waiting for the process that draws them; then the report), by the same wrappers in both
+versions. A 20 ms run of each preset in each version first fills numba's cache of that checkout.
 """
 
 from __future__ import annotations
@@ -129,18 +129,46 @@ def start_up(versions: dict[str, Path], repeat: int) -> dict[str, dict[str, floa
     return out
 
 
+PHASE = """
+import sys, time, contextlib, io
+import hil.results.rundir as rd, hil.results.report as rp
+spent = {"figures": 0.0, "report": 0.0}
+def timed(mod, name, key):
+    f = getattr(mod, name)
+    def w(*a, **k):
+        t = time.perf_counter()
+        try:
+            return f(*a, **k)
+        finally:
+            spent[key] += time.perf_counter() - t
+    setattr(mod, name, w)
+timed(rd, "_figures", "figures")
+timed(rp, "write_report", "report")
+from hil.cli import main
+with contextlib.redirect_stdout(io.StringIO()):
+    rc = main(sys.argv[1:])
+print(rc, spent["figures"], spent["report"])
+"""
+
+
 def results_phase(versions: dict[str, Path], repeat: int, duration: float = 10.0) -> dict[str, dict[str, float]]:
-    """Figures and report of a ``duration`` s ECKF-bench run: with them minus without them."""
-    out: dict[str, dict[str, float]] = {}
+    """Figures and report of a ``duration`` s ECKF-bench run, timed inside the ``hil run`` process:
+    the run's own figure step (drawing them, or waiting for the process that draws them) and
+    writing the report; the same functions in both versions."""
+    out: dict[str, dict[str, float]] = {n: {"figures_s": float("inf"), "report_s": float("inf")} for n in versions}
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        args = ("--duration", str(duration))
-        full = _best(lambda v: _hil_run("eckf_exp_fig7", v, tmp, *args)[0], versions, repeat)
-        bare = _best(lambda v: _hil_run("eckf_exp_fig7", v, tmp, *args, "--no-figures", "--no-report")[0],
-                     versions, repeat)
-        for name in versions:
-            out[name] = {"with_outputs_s": full[name], "without_s": bare[name],
-                         "figures_and_report_s": full[name] - bare[name]}
+        cmd = [sys.executable, "-c", PHASE, "run", "eckf_exp_fig7", "--duration", str(duration), "--out",
+               str(tmp / "runs" / "p"), "--no-progress"]
+        for _ in range(repeat):
+            for name, v in versions.items():
+                rc, fig, rep = _timed(cmd, v, tmp)[1].split()
+                if rc != "0":
+                    raise RuntimeError(f"{name}: hil run exited {rc}")
+                o = out[name]
+                o["figures_s"], o["report_s"] = min(o["figures_s"], float(fig)), min(o["report_s"], float(rep))
+    for o in out.values():
+        o["figures_and_report_s"] = o["figures_s"] + o["report_s"]
     return out
 
 
@@ -148,7 +176,7 @@ def print_tables(res: dict) -> None:
     names = list(res["versions"])
     print(f"\nwhole process, simulated s per wall s (fastest of {res['repeat']}), and the loop alone:")
     print(f"  {'preset':26s} {'sim s':>6s} " + " ".join(f"{n + ' whole':>14s} {n + ' loop':>12s}" for n in names))
-    for r in res["presets"]:
+    for r in res.get("presets", []):
         print(f"  {r['preset']:26s} {r['sim_s']:6.1f} "
               + " ".join(f"{r[n]['rtf_whole']:13.2f}x {r[n]['rtf_loop']:11.2f}x" for n in names))
     print("\nstart-up (s):")
@@ -157,8 +185,7 @@ def print_tables(res: dict) -> None:
     print("\nfigures and report of a 10 s run (s):")
     for n in names:
         r = res["results_phase"][n]
-        print(f"  {n}: {r['figures_and_report_s']:.2f} (whole {r['with_outputs_s']:.2f}, without them "
-              f"{r['without_s']:.2f})")
+        print(f"  {n}: {r['figures_and_report_s']:.2f} (figures {r['figures_s']:.2f}, report {r['report_s']:.2f})")
 
 
 def main() -> None:
@@ -166,6 +193,7 @@ def main() -> None:
     ap.add_argument("--before", type=Path, help="an older checkout to measure in the same run")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--only", help="presets, comma-separated (default: every single-run preset)")
+    ap.add_argument("--no-presets", action="store_true", help="only the start-up and the results phase")
     ap.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "whole_process.json")
     a = ap.parse_args()
     if a.repeat < 1 or (a.before is not None and not (a.before / "hil" / "__init__.py").is_file()):
@@ -176,8 +204,9 @@ def main() -> None:
     t0 = time.perf_counter()
     warm_up(versions, only)
     res["start_up"] = start_up(versions, max(a.repeat, 3))
-    res["presets"] = presets(versions, a.repeat, only)
     res["results_phase"] = results_phase(versions, a.repeat)
+    if not a.no_presets:
+        res["presets"] = presets(versions, a.repeat, only)
     res["wall_s"] = time.perf_counter() - t0
     print_tables(res)
     a.json.parent.mkdir(parents=True, exist_ok=True)

@@ -130,3 +130,27 @@ def test_a_png_the_worker_cannot_write_is_an_oserror_of_the_run(tmp_path):
     w.ask(tmp_path / "a" / "signals.npz", tmp_path / "file", ["HGO"], "t")
     with pytest.raises(OSError):
         w.collect()
+
+
+def test_the_process_record_says_where_a_runs_time_went(tmp_path):
+    """metrics.json's ``process``: building, the loop (the run's wall time), the results and the
+    figures within them; and ``hil run`` prints the split with its start-up and report, exits 0
+    through the quick exit with every file complete."""
+    import json
+    import subprocess
+    import sys
+    out = tmp_path / "r"
+    r = subprocess.run([sys.executable, "-m", "hil", "run", "hgo_sensored_step", "--duration", "0.2", "--out",
+                        str(out), "--no-progress"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    p = m["process"]
+    assert p["loop_s"] == m["wall_time_s"]
+    assert all(p[k] >= 0 for k in ("build_s", "loop_s", "record_s", "figures_s", "results_s"))
+    assert p["figures_s"] <= p["results_s"]
+    line = next(x for x in r.stdout.splitlines() if x.strip().startswith("process "))
+    for word in ("start-up", "build", "loop", "results", "figures", "report"):
+        assert word in line, line
+    assert all((out / f).stat().st_size > 10_000 for f in FIGS)
+    assert (out / "report.html").read_text().rstrip().endswith("</html>")
+    json.loads((out / "run.json").read_text())

@@ -134,6 +134,8 @@ def _draw_in_two(sig: Any, req: dict) -> list[Path]:
 def _serve() -> None:
     """The child: load matplotlib, answer one request on stdin with one JSON line on stdout."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent's Ctrl-C: its figures are still wanted
+    if hasattr(os, "nice"):     # loading matplotlib must not take CPU from the run's loop; once the
+        os.nice(10)             # loop is over, the run only waits, and this process has the machine
     from hil.results.figures import run_figures, warm_up
     from hil.results.signals import read_signals
     warm_up()
