@@ -248,11 +248,11 @@ def section_estimators(n: int = 20000) -> list[dict]:
         model = firmware_model_of(get_motor(motor), {})
         for kernel in _kernels_available():
             try:
-                e = make_estimator(name, model, T_s, **opts, **({"kernel": kernel} if name != "ekf5" else {}))
+                e = make_estimator(name, model, T_s, **opts, kernel=kernel)
             except (TypeError, ValueError):
                 if kernel != "python":
                     continue
-                try:             # an older checkout: no kernel option (and a dense-only ECKF)
+                try:             # an older checkout: no kernel option (a dense-only ECKF, a Python EKF5)
                     e = make_estimator(name, model, T_s, **opts)
                 except (TypeError, ValueError):
                     continue
