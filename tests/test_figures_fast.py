@@ -100,7 +100,43 @@ def test_an_unasked_worker_stops_at_once():
     w = figure_worker.FigureWorker()
     proc = w.proc
     w.close()
-    assert proc.returncode == 0
+    assert proc.returncode is not None and w.proc is None
+
+
+def test_an_interrupted_wait_stops_the_worker_and_its_fork(tmp_path, monkeypatch):
+    """Ctrl-C while the run waits for its figures: the worker's session (the worker and the fork
+    that draws half the figures) is stopped before the interrupt goes on; nothing is left running."""
+    import os
+    import signal
+    run_experiment(load_experiment("hgo_sensored_step").truncated(0.2), tmp_path / "a", figures=False)
+    w = figure_worker.FigureWorker()
+    proc = w.proc
+    w.ask(tmp_path / "a" / "signals.npz", tmp_path / "a", ["HGO"], "t")
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(proc, "communicate", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        w.collect()
+    monkeypatch.undo()
+    proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL and w.proc is None
+    with pytest.raises(ProcessLookupError):     # the whole session is gone, the fork with it
+        os.killpg(proc.pid, 0)
+
+
+def test_missing_samples_do_not_blank_their_bin():
+    """A column some samples lack (telemetry every 4th sample, a lost frame) is drawn from the
+    samples it has; only a bin with none is a gap."""
+    d = _table()
+    a = d["a"].copy()
+    a[1::4] = a[2::4] = a[3::4] = np.nan          # every 4th sample present
+    a[20_000:20_300] = np.nan                     # and a gap of 300 samples
+    _x, y = Envelope({"t": d["t"], "a": a}, bins=500).xy("a")
+    present = a[~np.isnan(a)]
+    assert np.nanmax(y) == present.max() and np.nanmin(y) == present.min()
+    assert 0 < np.isnan(y).sum() <= 2 * 4          # the gap's bins only (300 samples: 3-4 bins of 101)
 
 
 @pytest.mark.parametrize("broken", ["no process", "dies"])
@@ -120,6 +156,7 @@ def test_the_run_draws_its_figures_itself_when_the_worker_fails(tmp_path, monkey
     res = run_experiment(load_experiment("eckf_sensored_step").truncated(0.2), tmp_path / "r", figures=True)
     assert all((tmp_path / "r" / f).stat().st_size > 10_000 for f in FIGS)
     assert "figures_error" not in res.run
+    assert res.metrics["process"]["figures_by"].startswith("run")
 
 
 def test_a_png_the_worker_cannot_write_is_an_oserror_of_the_run(tmp_path):
@@ -148,6 +185,7 @@ def test_the_process_record_says_where_a_runs_time_went(tmp_path):
     assert p["loop_s"] == m["wall_time_s"]
     assert all(p[k] >= 0 for k in ("build_s", "loop_s", "record_s", "figures_s", "results_s"))
     assert p["figures_s"] <= p["results_s"]
+    assert p["figures_by"] == "worker"            # not a silent fallback to drawing in the run
     line = next(x for x in r.stdout.splitlines() if x.strip().startswith("process "))
     for word in ("start-up", "build", "loop", "results", "figures", "report"):
         assert word in line, line

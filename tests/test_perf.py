@@ -100,7 +100,7 @@ def test_eckf_forms_and_the_ekf5():
     """The Hermitian ECKF against its dense form (~2.4x), the dense ECKF against the EKF5 (the
     paper's 35 % claim, ~2.6x here), on the Python kernels."""
     runs = (_steps(ECKF(ALONGE, 1e-4, kernel="python")), _steps(ECKF(ALONGE, 1e-4, form="dense")),
-            _steps(EKF5(ALONGE, 1e-4)))
+            _steps(EKF5(ALONGE, 1e-4, kernel="python")))
     herm = dense = ekf5 = math.inf
     for _ in range(7):      # interleaved: a busy spell (or a stolen vCPU) hits all three
         herm, dense, ekf5 = min(herm, _best(runs[0], 1)), min(dense, _best(runs[1], 1)), min(ekf5, _best(runs[2], 1))

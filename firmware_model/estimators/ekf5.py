@@ -14,7 +14,7 @@ Two paths, the option ``kernel``:
   form is made on this path (``eckf_compute_time``, ``benchmarks/opcount.py``);
 - ``"numba"`` (the default ``"auto"`` when numba is installed): the same operations in the same
   order, :func:`~firmware_model.estimators.kernels.ekf5_step`, compiled, on float64 arrays
-  (``tests/test_kernels.py`` checks both against each other).
+  (``tests/test_ekf5_kernel.py`` checks both against each other).
 """
 
 from __future__ import annotations
@@ -63,7 +63,13 @@ def time_update(x: list, P: list, u0: Any, u1: Any, c: Sequence[float], Q: Seque
     x[1] = a11t * ib + f1a22 * pb - f1t * w * pa + f1t * u1
     x[2] = a21t * ia + b * pa - T * w * pb
     x[3] = a21t * ib + b * pb + T * w * pa
-    FP = [[sum(F[i][k] * P[k][j] for k in range(5)) for j in range(5)] for i in range(5)]
+    FP = [[0.0] * 5 for _ in range(5)]
+    for i in range(5):
+        for j in range(5):
+            acc = 0     # summed left to right, as sum() did before Python 3.12 (compensated since)
+            for k in range(5):
+                acc = acc + F[i][k] * P[k][j]
+            FP[i][j] = acc
     for i in range(5):
         row, fp = P[i], FP[i]
         for j in range(5):
@@ -107,6 +113,18 @@ class EKF5:
         self._prm = (self.R, *self.c, *self.Q, float(self.p))   # ekf5_step's parameters
 
     @property
+    def P(self) -> Any:
+        """The covariance: a list of its 5 rows, or on the compiled path a 5x5 view of the kernel's array."""
+        return self._P.reshape(5, 5) if self.kernel == "numba" else self._Pl
+
+    @P.setter
+    def P(self, value: Sequence[Sequence[float]]) -> None:
+        if self.kernel == "numba":
+            self._P[:] = [float(v) for row in value for v in row]
+        else:
+            self._Pl = [[float(v) for v in row] for row in value]
+
+    @property
     def x(self) -> Any:
         """The state (i_alpha, i_beta, psi_alpha, psi_beta, omega): a list, or the kernel's array."""
         return self._x
@@ -120,13 +138,14 @@ class EKF5:
 
     def reset(self) -> None:
         self.innovation = 0.0   # |y_k - C x_k|k-1| (A)
-        self.P: list[list[float]] = [[self.P0[i] if i == j else 0.0 for j in range(5)] for i in range(5)]
+        P0 = [[self.P0[i] if i == j else 0.0 for j in range(5)] for i in range(5)]
         if self.kernel == "numba":          # the kernel's state: x and P (row-major) as float64 arrays
             import numpy as np
             self._x: Any = np.zeros(5)
-            self._P = np.array([v for row in self.P for v in row])
+            self._P = np.array([v for row in P0 for v in row])
         else:
             self._x = [0.0] * 5
+            self._Pl = P0
         self.w_m_hat = 0.0
         self.psi_alpha = 0.0
         self.psi_beta = 0.0
@@ -140,9 +159,8 @@ class EKF5:
     def state(self) -> tuple[list[float], list[list[float]]]:
         """(x, P) as lists, whichever path runs."""
         if self.kernel == "numba":
-            P = self._P.tolist()
-            return self._x.tolist(), [P[5 * i:5 * i + 5] for i in range(5)]
-        return list(self.x), [row[:] for row in self.P]
+            return self._x.tolist(), self._P.reshape(5, 5).tolist()
+        return list(self._x), [row[:] for row in self._Pl]
 
     def _step_reference(self, i_alpha: float, i_beta: float, u_alpha: float, u_beta: float,
                         w_m_meas: float, theta_m_meas: float) -> None:

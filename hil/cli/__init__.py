@@ -77,17 +77,17 @@ def main(argv: list[str] | None = None) -> int:
 def entry() -> None:
     """The ``hil`` console script (and ``python -m hil``): :func:`main`, then a quick exit.
 
-    Once the command has returned, every file of the run is closed: the streams are flushed and
-    the atexit handlers run (logging, temporary files, libraries' own), and the process ends
+    Once the command has returned, every file of the run is closed: the atexit handlers run
+    (logging, temporary files, libraries' own), the streams are flushed, and the process ends
     without tearing down its objects one by one, which after the compiled kernels were loaded
     costs about 0.3 s of numba's and LLVM's finalisers (measured; docs/performance.md)."""
     status = main()
+    atexit._run_exitfuncs()             # first: what they print is flushed below
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
         except (OSError, ValueError):   # a closed pipe (hil decode | head): nothing more to say
             pass
-    atexit._run_exitfuncs()
     os._exit(status)
 
 

@@ -27,7 +27,7 @@ class Envelope:
     """The min/max envelope of a table's columns, for drawing: :meth:`xy` gives a line's points.
 
     ``sig`` is a SignalTable (read by blocks) or a mapping of equal-length arrays with a ``t``
-    column (a decoded trace's table); a table of at most ``2 * bins`` samples is drawn whole."""
+    column (a decoded trace's table); a table of at most ``bins`` samples is drawn whole."""
 
     def __init__(self, sig: Mapping[str, np.ndarray], bins: int = BINS) -> None:
         self.sig = sig
@@ -99,7 +99,12 @@ class Envelope:
         """Append the extremes of ``y`` (whole bins, or one short last bin) starting at sample k0."""
         b = min(self.size, len(y))
         rows = y.reshape(-1, b)
-        i_lo, i_hi = np.argmin(rows, axis=1), np.argmax(rows, axis=1)   # NaN: its own index (a gap)
+        gaps = np.isnan(rows)
+        if gaps.any():      # a missing sample (a decimated or lost frame) is skipped; an empty bin is a gap
+            i_lo = np.argmin(np.where(gaps, np.inf, rows), axis=1)
+            i_hi = np.argmax(np.where(gaps, -np.inf, rows), axis=1)
+        else:
+            i_lo, i_hi = np.argmin(rows, axis=1), np.argmax(rows, axis=1)
         first = np.minimum(i_lo, i_hi)
         second = np.maximum(i_lo, i_hi)
         base = k0 + b * np.arange(len(rows))

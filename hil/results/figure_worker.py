@@ -1,11 +1,15 @@
 """A run's figures drawn in a child process that loads matplotlib while the run's loop runs.
 
 Importing matplotlib costs about half a second, and drawing the five figures as much again;
-both used to come after the loop, in the user's wait. :class:`FigureWorker` starts
-``python -m hil.results.figure_worker`` when the run starts: on the machine's other core it
-imports matplotlib and waits. When the signals file is written, the run sends it one request
-(a JSON line: the file, the run directory, the estimator slots, the title), goes on with its
-metrics meanwhile, and collects the figures' paths before the report embeds them.
+both used to come after the loop, in the user's wait. :class:`FigureWorker` starts this module
+in a child process when the run starts: at nice 10 (the loop keeps its core), on the machine's
+other core, it imports matplotlib, draws a warm-up figure and waits. When the signals file (NPZ)
+is written, the run sends it one request (a JSON line: the file, the run directory, the
+estimator slots, the title), goes on with its metrics meanwhile, and collects the figures'
+paths before the report embeds them. The worker reads only the columns it draws
+(:class:`~hil.results.formats.npz.LazyColumns`) and, on Linux, draws in two processes (itself
+and a fork). Runs of other signal formats or of more than :data:`MAX_SAMPLES` samples draw in
+their own process, a block of samples at a time.
 
 Anything that goes wrong on the worker's side (it could not start, died, answered nonsense,
 raised) makes :meth:`FigureWorker.collect` raise :class:`FigureWorkerError`, and the run draws the
@@ -27,6 +31,14 @@ from pathlib import Path
 from typing import Any
 
 REPLY_TIMEOUT_S = 300.0     # drawing a long run's figures: minutes would mean a hung worker
+MAX_SAMPLES = 2_000_000     # longer runs draw in their own process, a block at a time (the worker reads
+                            # whole columns: 16 MB each at this length)
+_POSIX = os.name == "posix"
+# nice 10 before anything is imported (the loop keeps its core); BLAS single-threaded (a process
+# that forks has no threads); not the current directory on sys.path (-P): a hil/ there is not the rig
+_BOOT = ("import os\nif hasattr(os, 'nice'):\n    os.nice(10)\n"
+         "import runpy\nrunpy.run_module('hil.results.figure_worker', run_name='__main__')")
+_ONE_THREAD = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 class FigureWorkerError(Exception):
@@ -34,13 +46,16 @@ class FigureWorkerError(Exception):
 
 
 class FigureWorker:
-    """The child process, started at once; :meth:`ask` and :meth:`collect` once, then :meth:`close`."""
+    """The child process, started at once; :meth:`ask` and :meth:`collect` once, then :meth:`close`.
+
+    It runs in a session of its own: the terminal's Ctrl-C does not reach it (the run decides),
+    and :meth:`close` stops it and its fork together."""
 
     def __init__(self) -> None:
         try:
             self.proc: subprocess.Popen | None = subprocess.Popen(
-                [sys.executable, "-m", "hil.results.figure_worker"], stdin=subprocess.PIPE,
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                [sys.executable, "-P", "-c", _BOOT], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE, text=True, env={**os.environ, **_ONE_THREAD}, start_new_session=_POSIX)
         except OSError:
             self.proc = None
         self.asked = False
@@ -59,16 +74,20 @@ class FigureWorker:
         self.asked = True
 
     def collect(self) -> list[Path]:
-        """The figures' paths; OSError (writing a PNG); FigureWorkerError (the run draws them itself)."""
-        proc, self.proc = self.proc, None
+        """The figures' paths; OSError (writing a PNG); FigureWorkerError (the run draws them itself).
+        Interrupted (Ctrl-C), it stops the worker and its fork before the interrupt goes on."""
+        proc = self.proc
         if proc is None or not self.asked:
             raise FigureWorkerError("no worker, or not asked")
         try:
             reply, err = proc.communicate(timeout=REPLY_TIMEOUT_S)
         except (OSError, ValueError, subprocess.TimeoutExpired) as exc:
-            proc.kill()
-            proc.wait()
+            self.close()
             raise FigureWorkerError(str(exc)) from None
+        except BaseException:
+            self.close()
+            raise
+        self.proc = None
         try:
             got = json.loads(reply.strip().splitlines()[-1])
         except (ValueError, IndexError):
@@ -81,16 +100,22 @@ class FigureWorker:
         return [Path(p) for p in got["paths"]]
 
     def close(self) -> None:
-        """Stop a worker that was never asked (an aborted run, figures not drawn)."""
+        """Stop the worker and its fork if they are still there (never asked, or not collected:
+        nothing of theirs is wanted any more)."""
         proc, self.proc = self.proc, None
-        if proc is not None:
-            if self.asked:      # figures nobody will collect
+        if proc is None:
+            return
+        try:
+            if _POSIX:
+                os.killpg(proc.pid, signal.SIGKILL)     # its session: the worker and its fork
+            else:
                 proc.kill()
-            try:
-                proc.communicate(None if self.asked else "", timeout=5)   # no request: it exits
-            except (OSError, ValueError, subprocess.TimeoutExpired):
-                proc.kill()
-                proc.wait()
+        except OSError:             # already gone
+            pass
+        try:
+            proc.communicate(timeout=5)
+        except (OSError, ValueError, subprocess.TimeoutExpired):
+            pass
 
 
 SECOND_HALF = ("currents.png", "torque.png", "duties.png")     # drawn by the fork: about half the time
@@ -104,18 +129,23 @@ def _draw_in_two(sig: Any, req: dict) -> list[Path]:
     first = [n for n in RUN_FIGURES if n not in SECOND_HALF]
     r, w = os.pipe()
     pid = os.fork()
-    if pid == 0:                        # the fork: its half, then its answer on the pipe
-        os.close(r)
+    if pid == 0:                        # the fork: its half, then its answer on the pipe, then gone
         try:
-            got = {"paths": [str(p) for p in run_figures(sig, req["out"], req["slots"], req["title"],
-                                                         only=SECOND_HALF)]}
-        except OSError as exc:
-            got = {"oserror": [exc.errno, exc.strerror or str(exc), str(exc.filename) if exc.filename else None]}
-        except BaseException as exc:    # reported to the parent, whatever it was
-            got = {"error": f"{type(exc).__name__}: {exc}"}
-        with os.fdopen(w, "w") as f:
-            f.write(json.dumps(got))
-        os._exit(0)
+            os.close(r)
+            if hasattr(sig, "reopen"):
+                sig.reopen()
+            try:
+                got = {"paths": [str(p) for p in run_figures(sig, req["out"], req["slots"], req["title"],
+                                                             only=SECOND_HALF)]}
+            except OSError as exc:
+                got = {"oserror": [exc.errno, exc.strerror or str(exc),
+                                   str(exc.filename) if exc.filename else None]}
+            except BaseException as exc:    # reported to the parent, whatever it was
+                got = {"error": f"{type(exc).__name__}: {exc}"}
+            with os.fdopen(w, "w") as f:
+                f.write(json.dumps(got))
+        finally:
+            os._exit(0)
     os.close(w)
     try:
         mine = run_figures(sig, req["out"], req["slots"], req["title"], only=first)
@@ -134,19 +164,18 @@ def _draw_in_two(sig: Any, req: dict) -> list[Path]:
 def _serve() -> None:
     """The child: load matplotlib, answer one request on stdin with one JSON line on stdout."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent's Ctrl-C: its figures are still wanted
-    if hasattr(os, "nice"):     # loading matplotlib must not take CPU from the run's loop; once the
-        os.nice(10)             # loop is over, the run only waits, and this process has the machine
     from hil.results.figures import run_figures, warm_up
-    from hil.results.signals import read_signals
+    from hil.results.formats.npz import LazyColumns
     warm_up()
     line = sys.stdin.readline()
     if not line.strip():
         return
     req = json.loads(line)
     t0 = time.perf_counter()
+    sig = None
     try:
-        sig = read_signals(req["signals"])
-        paths = _draw_in_two(sig, req) if hasattr(os, "fork") else run_figures(
+        sig = LazyColumns(Path(req["signals"]))
+        paths = _draw_in_two(sig, req) if sys.platform.startswith("linux") else run_figures(
             sig, req["out"], req["slots"], req["title"])
         reply = {"paths": [str(p) for p in paths], "draw_s": time.perf_counter() - t0}
     except OSError as exc:
@@ -154,6 +183,9 @@ def _serve() -> None:
                              "filename": str(exc.filename) if exc.filename else None}}
     except Exception as exc:    # the parent draws them itself, and shows this error if it recurs
         reply = {"error": f"{type(exc).__name__}: {exc}"}
+    finally:
+        if sig is not None:
+            sig.close()
     print(json.dumps(reply), flush=True)
 
 

@@ -145,10 +145,10 @@ def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tra
     _xcp(out, plan, rec, m)
     run = _run_json(plan, rec, trace, trace_format, sig_path, dbc_path)
     t_fig = time.perf_counter()
-    if draw:
-        _figures(sig, out, rec.slots, exp.name, (run, m), drawer)
+    by = _figures(sig, out, rec.slots, exp.name, (run, m), drawer) if draw else None
     if "process" in m:      # where the results' time went (the report's comes after: the CLI says it)
-        m["process"].update(figures_s=time.perf_counter() - t_fig, results_s=time.perf_counter() - t0)
+        m["process"].update(figures_s=time.perf_counter() - t_fig, results_s=time.perf_counter() - t0,
+                            figures_by=by)
     if sig_error:
         run["signals_error"] = m["signals_error"] = sig_error
     write_run_json(out, run)            # first: into the space reserved at the start
@@ -217,20 +217,23 @@ def _signals(out: Path, sig: SignalTable, fmt: str) -> tuple[Path | None, str | 
 
 
 def _figures(sig: SignalTable, out: Path, slots: tuple[str, ...], name: str, into: tuple[dict, ...],
-             drawer: FigureWorker | None = None) -> None:
-    """The figures: the drawer's if it drew them, else drawn here; an OSError goes into run.json."""
+             drawer: FigureWorker | None = None) -> str:
+    """The figures: the drawer's if it drew them, else drawn here; an OSError goes into run.json.
+    Who drew them: "worker" or "run" (metrics.json's process.figures_by)."""
+    by = "run"
     try:
         if drawer is not None:
             try:
                 drawer.collect()
-                return
-            except FigureWorkerError:
-                pass
+                return "worker"
+            except FigureWorkerError as exc:
+                by = f"run (the worker: {str(exc)[:200]})"
         from hil.results.figures import run_figures
         run_figures(sig, out, slots, name)
     except OSError as exc:
         for d in into:
             d["figures_error"] = f"{exc.filename or out}: {exc.strerror or exc}"
+    return by
 
 
 RUN_JSON_RESERVE = 256 << 10        # bytes run.json holds from the start (the disk may fill up later)

@@ -36,7 +36,7 @@ from hil.experiment import Experiment
 from hil.interfaces.virtual import WIRES
 from hil.interfaces.wire import Wires
 from hil.results.bustiming import bus_timing
-from hil.results.figure_worker import FigureWorker
+from hil.results.figure_worker import MAX_SAMPLES, FigureWorker
 from hil.results.rundir import RunRecord, RunResult, clear_outputs, reserve_run_json, write_results
 from hil.results.signals import check_format
 from hil.running import nodes
@@ -116,7 +116,8 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         reserve_run_json(out, exp)
     except OSError as exc:
         raise HilError(f"cannot create the output directory {out}: {exc}") from None
-    drawer = FigureWorker() if figures and plan.n > 1 else None    # loads matplotlib during the loop
+    # a process that loads matplotlib during the loop and draws the figures from the signals file
+    drawer = FigureWorker() if figures and 1 < plan.n <= MAX_SAMPLES and signals_format == "npz" else None
     try:
         t0 = time.perf_counter()
         r = _InProcessRun(plan, codec, out, interface, trace_format, xcp_client)

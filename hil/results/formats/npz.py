@@ -144,6 +144,51 @@ def read(path: Path) -> dict[str, np.ndarray]:
     return {c: out[c] for c in doc["columns"]}
 
 
+class LazyColumns(Mapping):
+    """The physical columns of a file written by :func:`write`, each read when first asked for
+    (a computed column from its sources): what a figure of a few columns needs, not the table.
+    Files of the earlier layout are read whole. :meth:`close` when done."""
+
+    def __init__(self, path: Path) -> None:
+        with zipfile.ZipFile(path) as zf:
+            self.doc, self.members = _layout(zf)
+        self.path = path
+        self.z = np.load(path)
+        self.cols: dict[str, np.ndarray] = {}
+        self.order = list(self.doc["columns"]) if self.doc is not None else list(self.z.files)
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        got = self.cols.get(key)
+        if got is None:
+            doc = self.doc
+            if key not in self.order:
+                raise KeyError(key)
+            if doc is None:
+                got = self.z[key]
+            elif key in doc["computed"]:
+                got = derived.compute(doc["computed"][key], 0, int(doc["n"]), self.__getitem__)
+            else:
+                got = _physical(self.z, key, self.members.get(key, {}), int(doc["n"]))
+            self.cols[key] = got
+        return got
+
+    def __iter__(self):
+        return iter(self.order)
+
+    def __len__(self) -> int:
+        return len(self.order)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self.order
+
+    def reopen(self) -> None:
+        """A file handle of its own (in a forked process: the parent's shares its offset)."""
+        self.z = np.load(self.path)
+
+    def close(self) -> None:
+        self.z.close()
+
+
 def _physical(z: np.lib.npyio.NpzFile, col: str, meta: dict, n: int) -> np.ndarray:
     """A stored column's physical values: raw * scale + offset (as the codec computes them)."""
     x = z[col].astype(np.float64)
