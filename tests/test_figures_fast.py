@@ -192,3 +192,17 @@ def test_the_process_record_says_where_a_runs_time_went(tmp_path):
     assert all((out / f).stat().st_size > 10_000 for f in FIGS)
     assert (out / "report.html").read_text().rstrip().endswith("</html>")
     json.loads((out / "run.json").read_text())
+
+
+def test_hil_rig_in_lockstep_draws_its_figures_in_the_worker(tmp_path):
+    """The three node processes in lockstep: matplotlib loads beside them, the figures are the
+    worker's, and metrics.json says so (on the wall clock the supervisor draws them itself)."""
+    import json
+    import uuid
+
+    from hil.running.multiproc import run_rig
+    exp = load_experiment("hgo_sensored_step").truncated(0.3)
+    res = run_rig(exp, tmp_path / "r", f"hil_uds:fw{uuid.uuid4().hex[:6]}", figures=True, log=lambda *a: None)
+    assert res.metrics["ended"] == "completed"
+    assert json.loads((tmp_path / "r" / "metrics.json").read_text())["process"]["figures_by"] == "worker"
+    assert all((tmp_path / "r" / f).stat().st_size > 10_000 for f in FIGS)

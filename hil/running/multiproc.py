@@ -23,6 +23,7 @@ import can
 from dbc.codec import RigCodec
 from hil.errors import HilError
 from hil.experiment import Experiment
+from hil.results.figure_worker import MAX_SAMPLES, FigureWorker
 from hil.results.rundir import RunRecord, RunResult, clear_outputs, reserve_run_json, write_results
 from hil.running.handoff import ROLES, read_results, read_sent
 from hil.running.loss import frame_accounting
@@ -83,6 +84,18 @@ def check_no_hold(exp: Experiment) -> None:
                        f"the XCP master; start DAQ while it runs, or set hold = false)")
 
 
+def _check_clock(exp: Experiment, bus: str, clock: str, realtime: bool) -> tuple[str, str]:
+    """The bus's (interface, channel); a clock and real-time request that go together."""
+    interface, channel = parse_bus(bus)
+    if clock not in ("lockstep", "wall"):
+        raise HilError(f"--clock {clock!r}: expected lockstep or wall")
+    if realtime and clock != "wall":
+        raise HilError("--realtime: only with --clock wall (a lockstep run keeps virtual time, whatever the OS does)")
+    if clock == "wall":
+        check_no_hold(exp)
+    return interface, channel
+
+
 def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "lockstep",
             trace_format: str = "blf", signals_format: str = "npz", figures: bool = False,
             overrun: str = "queue", max_overruns: int = 100, rx_buffer: int = RX_BUFFER,
@@ -95,13 +108,7 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
     (``cpus``: in order of the processes, None: the allowed cores in order, (): none) and, with
     ``realtime``, asks for SCHED_FIFO; ``wait`` says how a process waits for its socket
     (:func:`hil.running.realtime.waits`; :mod:`hil.running.realtime`)."""
-    interface, channel = parse_bus(bus)
-    if clock not in ("lockstep", "wall"):
-        raise HilError(f"--clock {clock!r}: expected lockstep or wall")
-    if realtime and clock != "wall":
-        raise HilError("--realtime: only with --clock wall (a lockstep run keeps virtual time, whatever the OS does)")
-    if clock == "wall":
-        check_no_hold(exp)
+    interface, channel = _check_clock(exp, bus, clock, realtime)
     procs_roles = processes(roles, clock, logger_in_bench)
     cpu_of = placement(tuple(procs_roles), cpus) if clock == "wall" else {}
     try:
@@ -113,7 +120,7 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
     # The bus is checked before anything is written: a bad --bus leaves an earlier run in
     # out_dir as it was.
     check_bus_opens(bus, interface, channel)
-    RunPlan.of(exp, emulated=False)   # a configuration the nodes would refuse: an error before any process starts
+    n = RunPlan.of(exp, emulated=False).n   # a configuration the nodes would refuse: an error before any process starts
     out = _prepare(Path(out_dir), exp)
     args = ["--dir", str(out), "--interface", interface, "--channel", channel, "--clock", clock,
             "--trace-format", trace_format, "--overrun", overrun, "--max-overruns", str(max_overruns),
@@ -121,6 +128,9 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
     procs: dict[str, subprocess.Popen] = {}
     started, wall0 = time.time(), time.perf_counter()
     ended = "completed"
+    # in lockstep, matplotlib loads beside the nodes (on the wall clock nothing may take their cores)
+    drawer = (FigureWorker() if figures and clock == "lockstep" and signals_format == "npz"
+              and 1 < n <= MAX_SAMPLES else None)
     try:
         _spawn(procs, procs_roles, args, cpu_of, realtime, poll_of, out)
         # On the wall clock the supervisor looks seldom: each wake-up takes a node's core from it.
@@ -133,10 +143,14 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
         _terminate(procs)
     wall = time.perf_counter() - wall0
     codes = {r: procs[p].returncode for p, rs in procs_roles.items() if p in procs for r in rs}
-    res = _assemble(out, exp, interface, channel, clock, trace_format, signals_format, figures,
-                    codes, ended, started, wall, roles,
-                    {"processes": {p: list(rs) for p, rs in procs_roles.items()}, "cpus": cpu_of,
-                     "fifo_requested": realtime, "polling": poll_of} if clock == "wall" else None)
+    try:
+        res = _assemble(out, exp, interface, channel, clock, trace_format, signals_format, figures,
+                        codes, ended, started, wall, roles,
+                        {"processes": {p: list(rs) for p, rs in procs_roles.items()}, "cpus": cpu_of,
+                         "fifo_requested": realtime, "polling": poll_of} if clock == "wall" else None, drawer)
+    finally:
+        if drawer is not None:
+            drawer.close()
     if ended == "interrupted":
         raise KeyboardInterrupt
     return res
@@ -241,7 +255,7 @@ def _terminate(procs: dict[str, subprocess.Popen]) -> None:
 def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: str, trace_format: str,
               signals_format: str, figures: bool, codes: dict[str, int | None], ended: str,
               started: float, wall: float, roles: tuple[str, ...] = ROLES,
-              realtime: dict | None = None) -> RunResult:
+              realtime: dict | None = None, drawer: FigureWorker | None = None) -> RunResult:
     codec = RigCodec()
     res = read_results(out, roles)
     bench, target, manager = res.bench, res.target, res.manager
@@ -263,6 +277,7 @@ def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: s
         nodes={"bench": bench, "target": target, "recorder": manager, "exit_codes": codes},
         bus={"interface": interface, "channel": channel, "process": "separate", "clock": clock},
         extra={"wall_clock": bench["wall_clock"]} if "wall_clock" in bench else {}, error=error)
+    rec.extra["process"] = {"nodes_s": wall}     # the node processes, started to ended (+ results, figures)
     if realtime is not None:
         rec.extra["realtime"] = {**realtime, "granted": {r: d["realtime"] for r, d in (
             ("bench", bench), ("target", target)) if d and "realtime" in d}}
@@ -284,4 +299,4 @@ def _assemble(out: Path, exp: Experiment, interface: str, channel: str, clock: s
     rec.extra["trace_complete"] = acc["complete"]
     rec.extra["frame_loss"] = acc
     trace = out / f"trace{TRACE_FORMATS[trace_format]}"
-    return write_results(out, plan, rec, codec, trace, trace_format, signals_format, figures)
+    return write_results(out, plan, rec, codec, trace, trace_format, signals_format, figures, drawer=drawer)
