@@ -107,14 +107,13 @@ class Envelope:
             i_lo, i_hi = np.argmin(rows, axis=1), np.argmax(rows, axis=1)
         first = np.minimum(i_lo, i_hi)
         second = np.maximum(i_lo, i_hi)
-        base = k0 + b * np.arange(len(rows))
+        r = np.arange(len(rows))
         idx = np.empty(2 * len(rows), dtype=np.int64)
-        idx[0::2], idx[1::2] = base + first, base + second
-        r = np.repeat(np.arange(len(rows)), 2)
-        col = np.empty(2 * len(rows), dtype=np.int64)
-        col[0::2], col[1::2] = first, second
+        idx[0::2], idx[1::2] = k0 + b * r + first, k0 + b * r + second
+        val = np.empty(2 * len(rows))
+        val[0::2], val[1::2] = rows[r, first], rows[r, second]
         idx_parts.append(idx)
-        val_parts.append(rows[r, col])
+        val_parts.append(val)
 
 
 def line(ax: Any, env: Envelope, key: str, *style: Any, minus: str | None = None, **kw: Any) -> None:

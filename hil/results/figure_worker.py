@@ -41,6 +41,12 @@ _BOOT = ("import os\nif hasattr(os, 'nice'):\n    os.nice(10)\n"
 _ONE_THREAD = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
+def worker_for(figures: bool, n: int, signals_format: str) -> FigureWorker | None:
+    """A worker for a run of ``n`` samples that draws figures, if it can use one: NPZ signals
+    (read by columns) and at most :data:`MAX_SAMPLES` samples; None otherwise (the run draws)."""
+    return FigureWorker() if figures and 1 < n <= MAX_SAMPLES and signals_format == "npz" else None
+
+
 class FigureWorkerError(Exception):
     """The worker could not draw the figures (the run draws them itself)."""
 

@@ -18,9 +18,10 @@ from pathlib import Path
 from typing import Any
 
 from hil.errors import HilError
+from hil.results.figures import RUN_FIGURES
 from hil.results.signals import read_signals
 
-FIGURES = ("speed.png", "flux.png", "currents.png", "torque.png", "duties.png", "sweep.png", "compare.png")
+FIGURES = (*RUN_FIGURES, "sweep.png", "compare.png")
 
 _CSS = """body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px;color:#222}
 h1{font-size:1.5em}h2{font-size:1.15em;margin-top:1.6em;border-bottom:1px solid #ccc}

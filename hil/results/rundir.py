@@ -26,6 +26,7 @@ from dbc.codec import RigCodec
 from hil.errors import OutputError
 from hil.results import metrics
 from hil.results.figure_worker import FigureWorker, FigureWorkerError
+from hil.results.figures import RUN_FIGURES
 from hil.results.signals import SignalTable, write_signals
 from hil.running.plan import RunPlan
 
@@ -267,8 +268,7 @@ def write_run_json(out: Path, run: dict[str, Any]) -> None:
 
 #: What a run (single or sweep) writes at the top of its directory, besides trace.*, signals.* and
 #: a sweep's figures (hil.results.sweep_figures.SWEEP_FIGURES).
-RUN_FILES = ("metrics.json", "run.json", "report.html", "experiment.json", "speed.png", "flux.png",
-             "currents.png", "torque.png", "duties.png", "error.txt")
+RUN_FILES = ("metrics.json", "run.json", "report.html", "experiment.json", *RUN_FIGURES, "error.txt")
 _VARIANT_DIR = re.compile(r"^\d{2,}_")
 #: The files of hil rig's node processes (hil.running.handoff, hil.running.node*).
 NODE_FILES = frozenset({f"node-{r}{x}" for r in ("bench", "target", "manager", "bench+manager")

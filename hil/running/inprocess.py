@@ -36,7 +36,7 @@ from hil.experiment import Experiment
 from hil.interfaces.virtual import WIRES
 from hil.interfaces.wire import Wires
 from hil.results.bustiming import bus_timing
-from hil.results.figure_worker import MAX_SAMPLES, FigureWorker
+from hil.results.figure_worker import FigureWorker, worker_for
 from hil.results.rundir import RunRecord, RunResult, clear_outputs, reserve_run_json, write_results
 from hil.results.signals import check_format
 from hil.running import nodes
@@ -117,7 +117,7 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
     except OSError as exc:
         raise HilError(f"cannot create the output directory {out}: {exc}") from None
     # a process that loads matplotlib during the loop and draws the figures from the signals file
-    drawer = FigureWorker() if figures and 1 < plan.n <= MAX_SAMPLES and signals_format == "npz" else None
+    drawer = worker_for(figures, plan.n, signals_format)
     try:
         t0 = time.perf_counter()
         r = _InProcessRun(plan, codec, out, interface, trace_format, xcp_client)

@@ -23,7 +23,7 @@ import can
 from dbc.codec import RigCodec
 from hil.errors import HilError
 from hil.experiment import Experiment
-from hil.results.figure_worker import MAX_SAMPLES, FigureWorker
+from hil.results.figure_worker import FigureWorker, worker_for
 from hil.results.rundir import RunRecord, RunResult, clear_outputs, reserve_run_json, write_results
 from hil.running.handoff import ROLES, read_results, read_sent
 from hil.running.loss import frame_accounting
@@ -129,8 +129,7 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
     started, wall0 = time.time(), time.perf_counter()
     ended = "completed"
     # in lockstep, matplotlib loads beside the nodes (on the wall clock nothing may take their cores)
-    drawer = (FigureWorker() if figures and clock == "lockstep" and signals_format == "npz"
-              and 1 < n <= MAX_SAMPLES else None)
+    drawer = worker_for(figures and clock == "lockstep", n, signals_format)
     try:
         _spawn(procs, procs_roles, args, cpu_of, realtime, poll_of, out)
         # On the wall clock the supervisor looks seldom: each wake-up takes a node's core from it.

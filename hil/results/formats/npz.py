@@ -128,20 +128,11 @@ def _layout(zf: zipfile.ZipFile) -> tuple[dict | None, dict[str, dict]]:
 
 def read(path: Path) -> dict[str, np.ndarray]:
     """The physical columns (float64, NaN where absent), in the table's order."""
-    with zipfile.ZipFile(path) as zf:
-        doc, members = _layout(zf)
-    with np.load(path) as z:
-        if doc is None:
-            return {n: z[n] for n in z.files}
-        n = int(doc["n"])
-        out: dict[str, np.ndarray] = {}
-        for col in doc["columns"]:
-            if col in doc["computed"]:
-                continue
-            out[col] = _physical(z, col, members.get(col, {}), n)
-    for col, recipe in doc["computed"].items():
-        out[col] = derived.compute(recipe, 0, n, out.__getitem__)
-    return {c: out[c] for c in doc["columns"]}
+    table = LazyColumns(path)
+    try:
+        return {c: table[c] for c in table}
+    finally:
+        table.close()
 
 
 class LazyColumns(Mapping):
