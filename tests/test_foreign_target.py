@@ -11,6 +11,7 @@ import sys
 import uuid
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hil.results.signals import read_signals
@@ -70,11 +71,12 @@ def test_a_foreign_v_f_target_on_the_wall_clock(tmp_path):
     missing duties, a 50 ms gap that sends the bench SAFE) is the measurement, not a failure.
     What must hold: the run ends as the protocol says (completed, or fault after a gap), the
     target's duties reached the bench (at least half the samples run had theirs in the trace), and
-    a completed run drove the motor forward, to a plausible speed (measured here unloaded: 31.23
-    rad/s at the end on a quiet machine. With the 2 cores loaded the duties come late and are
-    held over several periods, so the voltage vector stalls and jumps. Measured then: 11.2 rad/s,
-    still accelerating, with three test suites running; a 33.6 rad/s overshoot past the
-    synchronous speed with two busy loops. The lockstep test above checks the 3 % band)."""
+    a completed run drove the motor forward (measured here unloaded: 31.23 rad/s at the end on a
+    quiet machine). With the 2 cores loaded, the duties come late and are held over several
+    periods, so the voltage vector stalls and jumps. Measured then: 11.2 rad/s, still
+    accelerating, with three test suites running; overshoots past the synchronous speed to 33.6
+    and 52.0 rad/s with two busy loops. So no upper bound holds here. The lockstep test above
+    checks the 3 % band."""
     bus = f"hil_uds:w{uuid.uuid4().hex[:8]}"
     rc, said, target, out = _bench_and(_vf(bus), tmp_path, bus, "wall")
     m = json.loads((out / "metrics.json").read_text())
@@ -85,7 +87,7 @@ def test_a_foreign_v_f_target_on_the_wall_clock(tmp_path):
     assert done > 0 and m["frame_loss"]["not_from_the_rig"].get("TGT_Pwm", 0) >= done // 2
     if m["ended"] == "completed":
         w = read_signals(out / "signals.npz")["Tru_Speed"]
-        assert 0.1 * W_SYNC < w.max() < 1.5 * W_SYNC
+        assert np.isfinite(w).all() and w.max() > 0.1 * W_SYNC
 
 
 def test_hil_bench_and_hil_target_as_two_commands_equal_hil_rig(tmp_path):
