@@ -115,15 +115,15 @@ def test_replay_onto_a_bus(runs):
     want = [(f.arbitration_id, bytes(f.data)) for f in read_frames(hgo.trace) if f.arbitration_id in (0x40, 0x100)]
     got = []
     with can.Bus(interface="hil_uds", channel=ch) as rx:
-        def take():
+        def take():     # the first frame waits for the replay process to start (a busy machine: seconds)
             while len(got) < len(want):
-                m = rx.recv(5.0)
+                m = rx.recv(60.0 if not got else 5.0)
                 if m is None:
                     return
                 got.append((m.arbitration_id, bytes(m.data)))
         t = threading.Thread(target=take)
         t.start()
         r = hil("replay", hgo.trace, "--bus", f"hil_uds:{ch}", "--id", "BENCH_Adc", "--id", "HIL_Ref", "--fast")
-        t.join(30)
+        t.join(90)
     assert r.returncode == 0, r.stderr
     assert got == want
