@@ -31,9 +31,20 @@ def _bench_and(target_cmd: list[str], tmp: Path, bus: str, clock: str, duration:
     bench = subprocess.Popen(_hil("bench", "hgo_sensored_step", "--bus", bus, "--clock", clock, "--duration",
                                   str(duration), "--out", str(out), "--no-figures", "--no-report"),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    target = subprocess.run(target_cmd, capture_output=True, text=True, timeout=300)
-    b_out, b_err = bench.communicate(timeout=300)
-    return bench.returncode, b_out + b_err, target, out
+    target = subprocess.Popen(target_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Start-up is not under test: in the vcan guest each process takes about 8 s to import (measured
+    # here), and a CI guest 2-3 times that, so the bench is waited for as long as it runs (900 s at
+    # most), and the target for 60 s after the bench has ended (it ends on the bench's DONE, or 30 s
+    # after the bench went quiet).
+    b_out, b_err = bench.communicate(timeout=900)
+    try:
+        t_out, t_err = target.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        target.kill()
+        t_out, t_err = target.communicate()
+        t_err += "\n(the test killed the target: still running 60 s after the bench ended)"
+    done = subprocess.CompletedProcess(target_cmd, target.returncode, t_out, t_err)
+    return bench.returncode, b_out + b_err, done, out
 
 
 def _vf(bus: str) -> list[str]:

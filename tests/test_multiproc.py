@@ -143,7 +143,9 @@ def _start_rig(tmp_path, bus: str, duration: float = 30.0) -> tuple[subprocess.P
     p = subprocess.Popen([sys.executable, "-m", "hil", "rig", "hgo_sensored_step", "--bus", bus,
                           "--out", str(tmp_path), "--duration", str(duration), "--no-figures"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    end = time.monotonic() + 60
+    # start-up is not under test: 4 processes on the vcan guest's one CPU take 30 s to import and
+    # build there (measured: a 0.05 s hil rig, 32 s), a CI guest 2-3 times that
+    end = time.monotonic() + 600
     while not (tmp_path / "node-bench.started").exists():   # the lockstep has begun
         assert time.monotonic() < end and p.poll() is None, p.communicate()
         time.sleep(0.05)
@@ -160,7 +162,7 @@ def check_killed_target(tmp_path, bus: str) -> None:
     trace, every process exits, and the trace stays readable."""
     p, pids = _start_rig(tmp_path, bus)
     os.kill(pids["target"], signal.SIGKILL)
-    out, err = p.communicate(timeout=60)
+    out, err = p.communicate(timeout=300)
     assert p.returncode == 1, (out, err)
     assert "Traceback" not in out + err
     for pid in pids.values():

@@ -87,7 +87,7 @@ def test_cantools_monitor_shows_the_rig_frames():
     try:
         # Wait for the monitor's first screen (its start-up takes seconds in a cold guest), not a
         # fixed time: the test waits on what it needs, so a slow machine makes it slower, not red.
-        end = time.monotonic() + 60.0
+        end = time.monotonic() + 300.0
         while time.monotonic() < end and b"Received:" not in b"".join(nonlocal_screen):
             if not read(0.1) or mon.poll() is not None:
                 break
@@ -179,11 +179,12 @@ def test_killed_target_on_vcan0(tmp_path):
 def test_a_tiny_logger_buffer_gives_a_loud_exact_loss_report(tmp_path):
     """The logger's socket with a 2 KiB receive buffer (a couple of frames): the kernel drops
     frames, the run says how many per ID (what the nodes sent against the trace), the kernel's
-    own counter (SO_RXQ_OVFL) agrees, and hil rig exits 1 with a warning, no traceback."""
+    own counter (SO_RXQ_OVFL) agrees, and hil rig exits 1 with a warning, no traceback. (0.05 s:
+    measured in the guest, 227 of 892 frames lost, 55 s; 0.2 s took 146 s for no more evidence.)"""
     from hil.traces.readers import read_frames
     out = tmp_path / "tiny"
     r = subprocess.run([sys.executable, "-m", "hil", "rig", "hgo_sensored_step", "--bus", "socketcan:vcan0",
-                        "--duration", "0.2", "--out", str(out), "--no-figures", "--no-report",
+                        "--duration", "0.05", "--out", str(out), "--no-figures", "--no-report",
                         "--rx-buffer", "2048"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 1 and "Traceback" not in r.stdout + r.stderr, (r.stdout, r.stderr)
     assert "warning: the trace lost" in r.stderr and "trace_complete: false" in r.stderr

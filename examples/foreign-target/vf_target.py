@@ -12,7 +12,9 @@ It does what docs/protocol.md asks of any target, and nothing of this project is
   ``--ramp`` s) and amplitude ``--boost + --v-per-hz * f`` V on the DC link ``--u-dc``;
 - PWM enabled once the schedule's ``HIL_Ref`` says RUN; the brake command forwards its load;
 - a heartbeat every 10 ms of samples (``TgtSts_Sample`` = k, state RUN);
-- exits when ``BENCH_Status`` says DONE, SAFE or FAULT, or after ``--timeout`` s of silence.
+- exits when ``BENCH_Status`` says DONE, SAFE or FAULT, or after ``--timeout`` s of silence once
+  the bench has been heard (before its first frame it waits up to ``--wait`` s: a bench may take
+  long to start, a bench that has gone quiet is gone).
 """
 
 from __future__ import annotations
@@ -59,7 +61,8 @@ def main() -> int:
     ap.add_argument("--v-per-hz", type=float, default=3.8, help="V (phase peak) per Hz")
     ap.add_argument("--boost", type=float, default=5.0, help="V at 0 Hz")
     ap.add_argument("--u-dc", type=float, default=325.0, help="DC link (V)")
-    ap.add_argument("--timeout", type=float, default=30.0, help="s of silence before giving up")
+    ap.add_argument("--timeout", type=float, default=30.0, help="s of silence from the bench before giving up")
+    ap.add_argument("--wait", type=float, default=300.0, help="s to wait for the bench's first frame")
     a = ap.parse_args()
     interface, channel = a.bus.split(":", 1)
     db = cantools.database.load_file(a.dbc)
@@ -72,6 +75,7 @@ def main() -> int:
     bad = sent = 0
     status_every = max(1, round(0.01 / T_s))
     last_hb = last_rx = time.monotonic()
+    heard = False
 
     def heartbeat(state: int) -> None:
         d = m_sts.encode({"TgtSts_Seq": max(k, 0) & 0xFFFF, "TgtSts_Sample": max(k, 0), "TgtSts_State": state,
@@ -87,11 +91,12 @@ def main() -> int:
                 heartbeat(OFF_STATE)
                 last_hb = now
             if msg is None:
-                if now - last_rx > a.timeout:
-                    print("vf_target: the bench is silent; giving up", file=sys.stderr)
+                if now - last_rx > (a.timeout if heard else a.wait):
+                    print("vf_target: the bench is silent; giving up" if heard else
+                          f"vf_target: no frame from a bench in {a.wait:g} s; giving up", file=sys.stderr)
                     return 3
                 continue
-            last_rx = now
+            last_rx, heard = now, True
             fid = msg.arbitration_id
             if fid in (m_adc.frame_id, m_meas.frame_id):
                 if len(msg.data) != (m_adc if fid == m_adc.frame_id else m_meas).length or not e2e_ok(fid, msg.data):

@@ -37,22 +37,25 @@ def a2l_addresses(path: str) -> tuple[dict[str, int], str, int]:
 
 def connect(x, timeout: float) -> bool:
     """CONNECT, retried while the rig starts. XCP on CAN has no counter in its CTOs: a CONNECT the
-    target read late (queued on its socket while it started) is answered after the master gave up
-    on it, and that answer would be taken for the next command's. So after a retry the session
-    lets the late answers come, drops them until none has come for a second and connects once more
-    (CONNECT may be repeated)."""
-    end, tries = time.monotonic() + timeout, 0
+    target read late (queued on its socket while it started, or on a loaded machine) is answered
+    after the master gave up on it, and that answer would be taken for the next command's. So a
+    CONNECT answered after a failed one is not trusted: the session lets the late answers come,
+    drops them until none has come for a second and connects again (CONNECT may be repeated).
+    Done when a CONNECT is answered with no failure since the last such quiet second; False after
+    ``timeout`` s."""
+    end, failed = time.monotonic() + timeout, False
     while True:
-        tries += 1
         try:
             x.connect()
-            break
-        except Exception as exc:      # the rig may still be starting: its target not answering yet
+        except Exception as exc:      # the rig may still be starting, or the machine is loaded
             if time.monotonic() > end:
                 print(json.dumps({"error": f"no XCP slave answered: {exc}"}))
                 return False
+            failed = True
             time.sleep(0.2)
-    if tries > 1:                   # drop late answers until none has come for a second, then connect again
+            continue
+        if not failed:
+            return True
         quiet, give_up = time.monotonic(), time.monotonic() + 10.0
         while time.monotonic() - quiet < 1.0 and time.monotonic() < give_up:
             time.sleep(0.1)
@@ -60,8 +63,7 @@ def connect(x, timeout: float) -> bool:
                 if x.transport.resQueue:
                     x.transport.resQueue.clear()
                     quiet = time.monotonic()
-        x.connect()
-    return True
+        failed = False
 
 
 def main() -> int:
