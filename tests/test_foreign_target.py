@@ -36,7 +36,12 @@ def _bench_and(target_cmd: list[str], tmp: Path, bus: str, clock: str, duration:
     # here), and a CI guest 2-3 times that, so the bench is waited for as long as it runs (900 s at
     # most), and the target for 60 s after the bench has ended (it ends on the bench's DONE, or 30 s
     # after the bench went quiet).
-    b_out, b_err = bench.communicate(timeout=900)
+    try:
+        b_out, b_err = bench.communicate(timeout=900)
+    except subprocess.TimeoutExpired:
+        bench.kill()
+        target.kill()
+        raise
     try:
         t_out, t_err = target.communicate(timeout=60)
     except subprocess.TimeoutExpired:
