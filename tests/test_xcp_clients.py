@@ -220,7 +220,10 @@ def run_example_session(exp_text: str, tmp_path: Path, bus: str, clock: str, env
                         duration: float, split: bool = False, seconds: float = 1.0,
                         stop: bool = False) -> tuple[dict, dict]:
     """``hil rig`` on ``bus`` (``split``: ``hil target`` and ``hil bench``) and the example session
-    against it, as a user runs them; (the session's summary, the run's metrics.json). ``stop``: the
+    against it, as a user runs them; (the session's summary, the run's metrics.json). The master
+    waits 20 s for an answer (``HIL_XCP_TIMEOUT``; pyxcp's 2 s were overrun once on 3.13 in CI, with
+    the other suite beside it: GET_DAQ_PROCESSOR_INFO unanswered in time, "DAQ info from slave is
+    incomplete"; on CAN, a late answer puts the master one answer behind). ``stop``: the
     rig is stopped with Ctrl-C once the session is done (on the wall clock: a run long enough for
     a session on a loaded machine, not waited for to its end)."""
     pytest.importorskip("pyxcp")
@@ -244,7 +247,8 @@ def run_example_session(exp_text: str, tmp_path: Path, bus: str, clock: str, env
         ses = subprocess.run([sys.executable, str(EXAMPLE / "hgo_theta_session.py"), "--a2l", str(a2l),
                               "--theta", "5000", "--seconds", str(seconds), "-c", str(EXAMPLE / "pyxcp_conf.py"),
                               "-l", "ERROR"],
-                             capture_output=True, text=True, timeout=300, env={**os.environ, **env})
+                             capture_output=True, text=True, timeout=300,
+                             env={**os.environ, "HIL_XCP_TIMEOUT": "20", **env})
         if stop:
             rig.send_signal(signal.SIGINT)
         out, _ = rig.communicate(timeout=300)

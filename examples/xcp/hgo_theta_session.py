@@ -42,8 +42,19 @@ def connect(x, timeout: float) -> bool:
     CONNECT answered after a failed one is not trusted: the session lets the late answers come,
     drops them until none has come for a second and connects again (CONNECT may be repeated).
     Done when a CONNECT is answered with no failure since the last such quiet second; False after
-    ``timeout`` s."""
-    end, failed = time.monotonic() + timeout, False
+    ``timeout`` s. Each CONNECT waits at most 2 s (pyxcp's transport timeout, in ns, is restored
+    after: a longer one, ``HIL_XCP_TIMEOUT``, is for the session's commands)."""
+    end = time.monotonic() + timeout
+    t_command = x.transport.timeout
+    x.transport.timeout = min(t_command, 2_000_000_000)
+    try:
+        return _connect(x, end)
+    finally:
+        x.transport.timeout = t_command
+
+
+def _connect(x, end: float) -> bool:
+    failed = False
     while True:
         try:
             x.connect()

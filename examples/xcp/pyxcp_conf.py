@@ -7,7 +7,9 @@ import os
 c = get_config()  # noqa: F821 (traitlets provides it when pyxcp loads this file)
 
 c.Transport.layer = "CAN"
-c.Transport.timeout = 2.0
+# s a command waits for its answer; HIL_XCP_TIMEOUT raises it where the rig shares a loaded machine (an
+# answer later than this desynchronises XCP on CAN, which has no counter: see docs/xcp.md)
+c.Transport.timeout = float(os.environ.get("HIL_XCP_TIMEOUT", "2.0"))
 c.Transport.Can.interface = os.environ.get("HIL_XCP_INTERFACE", "socketcan")
 c.Transport.Can.channel = os.environ.get("HIL_XCP_CHANNEL", "vcan0")
 c.Transport.Can.can_id_master = 0x720
