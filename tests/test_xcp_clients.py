@@ -261,7 +261,11 @@ def run_example_session(exp_text: str, tmp_path: Path, bus: str, clock: str, env
             tgt.kill()
     assert ses.returncode == 0, ses.stdout + ses.stderr
     assert rig.returncode == (130 if stop else 0), out
-    summary = json.loads(ses.stdout.strip().splitlines()[-1])
+    # the summary is the session's one line of JSON; pyxcp's and pya2ldb's logs (rich, on stdout)
+    # may come after it (seen once in CI: a log line ending "(-1)" after the summary)
+    lines = [ln for ln in ses.stdout.splitlines() if ln.startswith("{")]
+    assert lines, ses.stdout[-3000:]
+    summary = json.loads(lines[-1])
     return summary, json.loads((tmp_path / "run" / "metrics.json").read_text())
 
 

@@ -9,7 +9,8 @@
    (``task.k``, ``hgo.w_m_hat``, ``meas.w_m``, with the slave's timestamps) and counts what it got:
    every ODT, the sample counter's steps, the timestamps' steps;
 4. downloads ``--theta`` into ``hgo.theta`` (if given) and reads it back;
-5. prints a JSON summary on stdout and exits 0, or 1 if DAQ lost an ODT or the EPK differs.
+5. prints a JSON summary on stdout and exits 0, or 1 if DAQ lost an ODT or the EPK differs (the
+   summary is the one line that starts with ``{``: pyxcp's logs may come after it).
 
 The A2L is read with pya2ldb; pyxcp's own options (``-c CONFIG``, ``-l LEVEL``) follow ours.
 """
@@ -33,6 +34,13 @@ def a2l_addresses(path: str) -> tuple[dict[str, int], str, int]:
     addr.update({c.name: c.address for c in s.query(model.Characteristic).all()})
     mp = s.query(model.ModPar).first()
     return addr, mp.epk.identifier, mp.addr_epk[0].address
+
+
+def say(summary: dict) -> None:
+    """The session's summary: one line of JSON on stdout, in one write (pyxcp's listener thread may
+    still be logging there, through rich, as the session closes)."""
+    sys.stdout.write(json.dumps(summary) + "\n")
+    sys.stdout.flush()
 
 
 def connect(x, timeout: float) -> bool:
@@ -60,7 +68,7 @@ def _connect(x, end: float) -> bool:
             x.connect()
         except Exception as exc:      # the rig may still be starting, or the machine is loaded
             if time.monotonic() > end:
-                print(json.dumps({"error": f"no XCP slave answered: {exc}"}))
+                say({"error": f"no XCP slave answered: {exc}"})
                 return False
             failed = True
             time.sleep(0.2)
@@ -115,7 +123,7 @@ def main() -> int:
         give_up = time.monotonic() + 30.0 + 20.0 * ours.seconds
         while not rows or rows[-1][1] - rows[0][1] < t_end - 1e6:
             if time.monotonic() > give_up:      # the run ended (or stalled) before the DAQ's time was up
-                print(json.dumps({"error": f"DAQ: {len(rows)} samples, then nothing for too long"}))
+                say({"error": f"DAQ: {len(rows)} samples, then nothing for too long"})
                 return 1
             time.sleep(0.005)
         policy.stop()
@@ -129,7 +137,7 @@ def main() -> int:
             x.download(struct.pack("<f", ours.theta))
             out["theta_written"] = struct.unpack("<f", x.shortUpload(4, addr["hgo.theta"])[:4])[0]
         x.disconnect()
-    print(json.dumps(out))
+    say(out)
     ok = out["epk"]["a2l"] == out["epk"]["target"] and len(out["daq"]["k_steps"]) == 1
     return 0 if ok else 1
 
