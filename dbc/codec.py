@@ -210,10 +210,14 @@ class MessageCodec:
         """Decode ``count`` payloads of exactly :attr:`length` bytes each, concatenated in
         ``payloads``, at once: one float64 column per signal in :attr:`signal_names` order, equal
         to what :meth:`decode` gives frame by frame (``tests/test_dbc.py``). Compiled layouts
-        only (:attr:`compiled`); the others are decoded frame by frame."""
+        only (:attr:`compiled`); the others are decoded frame by frame. A signalling NaN in a
+        float signal (a corrupt or random payload) becomes NaN, as in :meth:`decode`, without
+        numpy's warning for the cast."""
         out = []
-        for col, (_, scale, offset) in zip(self.decode_raw_columns(payloads, count), self._scaling, strict=True):
-            col = col.astype(np.float64)
+        raw = self.decode_raw_columns(payloads, count)
+        with np.errstate(invalid="ignore"):
+            wide = [col.astype(np.float64) for col in raw]
+        for col, (_, scale, offset) in zip(wide, self._scaling, strict=True):
             if scale != 1.0:
                 col *= scale
             if offset != 0.0:

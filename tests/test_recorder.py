@@ -7,6 +7,7 @@ from __future__ import annotations
 import gc
 import random
 import time
+import warnings
 
 import can
 import numpy as np
@@ -74,7 +75,9 @@ def test_batch_decode_is_the_frame_decoder():
     for c in CODEC.by_name.values():
         assert c.compiled
         payloads = [r.randbytes(c.length) for _ in range(300)]
-        cols = c.decode_columns(b"".join(payloads), len(payloads))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")      # random float32 payloads hold signalling NaNs: no warning
+            cols = c.decode_columns(b"".join(payloads), len(payloads))
         ref = np.array([c.decode(p) for p in payloads], dtype=np.float64)
         assert np.array_equal(np.column_stack(cols), ref, equal_nan=True), c.name
     with pytest.raises(ValueError, match="frames of"):
