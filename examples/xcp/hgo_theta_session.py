@@ -49,7 +49,8 @@ def connect(x, timeout: float) -> bool:
     after the master gave up on it, and that answer would be taken for the next command's. So a
     CONNECT answered after a failed one is not trusted: the session lets the late answers come,
     drops them until none has come for a second and connects again (CONNECT may be repeated).
-    Done when a CONNECT is answered with no failure since the last such quiet second; False after
+    Done when a CONNECT is answered, sent once, with no failure since the last such quiet second
+    (one ``x.connect()`` that sent more than one CONNECT counts as a failure); False after
     ``timeout`` s. Each CONNECT waits at most 2 s (pyxcp's transport timeout, in ns, is restored
     after: a longer one, ``HIL_XCP_TIMEOUT``, is for the session's commands)."""
     end = time.monotonic() + timeout
@@ -64,6 +65,7 @@ def connect(x, timeout: float) -> bool:
 def _connect(x, end: float) -> bool:
     failed = False
     while True:
+        sent = x.transport.frames_sent
         try:
             x.connect()
         except Exception as exc:      # the rig may still be starting, or the machine is loaded
@@ -73,6 +75,9 @@ def _connect(x, end: float) -> bool:
             failed = True
             time.sleep(0.2)
             continue
+        # pyxcp repeats a CONNECT that timed out (unless connect_retries = 0): then this answer
+        # may be the late one of an earlier CONNECT, and the repeat's is still to come
+        failed = failed or x.transport.frames_sent - sent > 1
         if not failed:
             return True
         quiet, give_up = time.monotonic(), time.monotonic() + 10.0
@@ -82,6 +87,9 @@ def _connect(x, end: float) -> bool:
                 if x.transport.resQueue:
                     x.transport.resQueue.clear()
                     quiet = time.monotonic()
+        if time.monotonic() > end:
+            say({"error": "no CONNECT was answered cleanly (one try, no late answer before it) in time"})
+            return False
         failed = False
 
 

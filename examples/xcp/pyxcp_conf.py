@@ -19,3 +19,9 @@ c.Transport.Can.max_dlc_required = True    # commands padded to 8 bytes, as the 
 c.Transport.Can.bitrate = 1000000           # the XCP channel's rates (hil a2l prints them); ignored by vcan
 c.Transport.Can.data_bitrate = 8000000
 c.General.disconnect_response_optional = True
+# No repeats inside pyxcp: on CAN (no counter in the packets) the answer to a timed-out command can come
+# late and be taken for its repeat's, leaving the master one answer behind. The example session retries
+# CONNECT itself, dropping late answers first; a later command that times out fails the session
+# (instead of pyxcp's default of repeating it forever).
+c.General.connect_retries = 0
+c.General.max_retries = 0
