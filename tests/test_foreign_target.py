@@ -41,6 +41,8 @@ def _bench_and(target_cmd: list[str], tmp: Path, bus: str, clock: str, duration:
     except subprocess.TimeoutExpired:
         bench.kill()
         target.kill()
+        bench.communicate()
+        target.communicate()
         raise
     try:
         t_out, t_err = target.communicate(timeout=60)

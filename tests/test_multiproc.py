@@ -147,7 +147,10 @@ def _start_rig(tmp_path, bus: str, duration: float = 30.0) -> tuple[subprocess.P
     # build there (measured: a 0.05 s hil rig, 32 s), a CI guest 2-3 times that
     end = time.monotonic() + 600
     while not (tmp_path / "node-bench.started").exists():   # the lockstep has begun
-        assert time.monotonic() < end and p.poll() is None, p.communicate()
+        assert p.poll() is None, p.communicate()
+        if time.monotonic() > end:
+            p.kill()
+            raise AssertionError(("the rig did not start in 600 s", *p.communicate()))
         time.sleep(0.05)
     time.sleep(1.0)                                    # well into the run
     return p, json.loads((tmp_path / "node-pids.json").read_text())

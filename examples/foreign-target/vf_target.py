@@ -76,6 +76,7 @@ def main() -> int:
     status_every = max(1, round(0.01 / T_s))
     last_hb = last_rx = time.monotonic()
     heard = False
+    bench_ids = {m_adc.frame_id, m_meas.frame_id, m_bsts.frame_id}
 
     def heartbeat(state: int) -> None:
         d = m_sts.encode({"TgtSts_Seq": max(k, 0) & 0xFFFF, "TgtSts_Sample": max(k, 0), "TgtSts_State": state,
@@ -96,8 +97,9 @@ def main() -> int:
                           f"vf_target: no frame from a bench in {a.wait:g} s; giving up", file=sys.stderr)
                     return 3
                 continue
-            last_rx, heard = now, True
+            last_rx = now
             fid = msg.arbitration_id
+            heard = heard or fid in bench_ids       # the bench itself, not other traffic on the bus
             if fid in (m_adc.frame_id, m_meas.frame_id):
                 if len(msg.data) != (m_adc if fid == m_adc.frame_id else m_meas).length or not e2e_ok(fid, msg.data):
                     bad += 1
