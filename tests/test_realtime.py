@@ -188,7 +188,11 @@ def test_wall_clock_rig_logs_every_frame(tmp_path, in_bench):
     got = m["nodes"]["target"]["frames_received"]
     assert 0 < got <= reads < in_trace[codec["BENCH_Truth"].frame_id] + got
     w = m["wall_clock"]
-    assert sum(w["lateness_histogram"]["counts"]) == w["samples"] == m["samples"]
+    assert sum(w["lateness_histogram"]["counts"]) == w["samples"]
+    # the paced starts are the samples done, plus on an early end (SAFE under load: seen once in CI,
+    # 1503 against 1502) the start of the sample that ended the run, which is not counted as done
+    extra = w["samples"] - m["samples"]
+    assert extra == 0 if m["ended"] == "completed" else extra in (0, 1), (extra, m["ended"])
     d = w["late_duties"]
     assert d["late"] == d["missing"] + d["deferred"] == m["nodes"]["bench"]["pwm_missing"] + m["nodes"]["bench"][
         "pwm_deferred"]

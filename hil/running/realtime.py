@@ -176,7 +176,9 @@ class Lateness:
         """The ``wall_clock`` record of metrics.json: the start lateness (percentiles, missed
         periods, the histogram in shares of the period), the sample's work, and the PWM updates
         that did not latch the duties of the sample before (``bench``: the bench node's
-        statistics: missing, no new duties at all; deferred, older duties that came late)."""
+        statistics: missing, no new duties at all; deferred, older duties that came late).
+        ``samples`` counts the paced sample starts: on an early end (SAFE, a stop) the start of
+        the sample that ended the run is among them, one more than the samples done."""
         period_us = self.T_s * 1e6
         n = self.late.count
         p50, p99, p999 = (1e6 * x for x in self.late.quantiles([50, 99, 99.9])) if n else (0.0, 0.0, 0.0)
