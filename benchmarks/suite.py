@@ -2,7 +2,7 @@
 
     python benchmarks/suite.py [--quick] [--repeat N] [--only SECTIONS] [--json FILE]
 
-Sections (``--only rtf,processes,split,estimators,scaling,peers``; all by default):
+Sections (``--only rtf,processes,split,estimators,scaling,peers,whole``; all by default):
 
 - ``rtf``: real-time factor (simulated s per wall s) of the ECKF bench (``eckf_exp_fig7``:
   DS1103, 10 kHz, the sensorless loop closed on the ECKF) and of the HGO bench
@@ -22,6 +22,13 @@ Sections (``--only rtf,processes,split,estimators,scaling,peers``; all by defaul
   wall time, RTF, peak RSS, trace size, and per simulated minute.
 - ``peers``: motulator and gym-electric-motor, if installed (``benchmarks/peers.py``), in the
   same run, against the rig's sensored drive (``eckf_sensored_step``) and the ECKF bench.
+- ``whole`` (issue 19): every single-run preset as a whole ``hil run`` process with its default
+  outputs, the start-up split, and the figures and report of a 10 s run
+  (``benchmarks/whole_process.py``); with ``--before DIR`` an older checkout in the same run, in
+  alternation. ``--quick``: the README's main job only.
+
+The ``rtf`` table and ``whole`` say whether issue 19's goals are met (``TARGETS`` here, the
+``GOAL_*`` constants of ``whole_process.py``).
 
 ``PYTHONPATH=/path/to/an/old/checkout python benchmarks/suite.py --only rtf,split`` measures
 an older version of the rig with the same methods (how the "before" figures were taken).
@@ -48,8 +55,11 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 BENCHES = {"eckf": "eckf_exp_fig7", "hgo": "hgo_fig3_4"}
-SECTIONS = ("rtf", "processes", "split", "estimators", "scaling", "peers")
-TARGETS = {"eckf": 2.0, "hgo": 5.0}       # issue 8: one process, at least
+SECTIONS = ("rtf", "processes", "split", "estimators", "scaling", "peers", "whole")
+#: Issue 19's goals for the loop in one process (every frame on the bus, coded, checked and
+#: logged): the ECKF bench at 4x real time with the compiled kernels, 2x in plain Python; the
+#: HGO bench at 10x and 5x. (Issue 8's were 2x and 5x with either kernel.)
+TARGETS = {("eckf", "numba"): 4.0, ("eckf", "python"): 2.0, ("hgo", "numba"): 10.0, ("hgo", "python"): 5.0}
 
 
 def machine() -> dict:
@@ -117,7 +127,7 @@ def section_rtf(duration: float, repeat: int) -> list[dict]:
                 "turnaround_us_p99": best["target_timing"]["turnaround_us_p99"],
                 "budget_us": best["target_timing"]["budget_us"],
                 "estimator_step_us_p50": {k: v["step_us_p50"] for k, v in est.items()},
-                "target_rtf": TARGETS[bench]})
+                "target_rtf": TARGETS[bench, kernel]})
         os.environ["HIL_KERNELS"] = "python"
         plain = min(plain_loop(exp) for _ in range(repeat))
         rows.append({"bench": bench, "preset": exp.name, "f_s": f_s, "kernel": "plain loop (python)",
@@ -430,6 +440,9 @@ def print_tables(res: dict) -> None:
                   f"all {r['peak_rss_bytes'] / 2**20:5.1f} MiB (x{r.get('rss_vs_first', 1):.2f}); per sim. "
                   f"minute: trace {r['trace_bytes_per_sim_min'] / 1e6:.1f} MB, "
                   f"signals {r['signals_bytes_per_sim_min'] / 1e6:.0f} MB")
+    if "whole" in res:
+        import whole_process
+        whole_process.print_tables(res["whole"])
     if "peers" in res:
         p = res["peers"]
         rig = p["rig"]
@@ -450,9 +463,12 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=4.0, help="simulated seconds of the RTF runs (default 4)")
     ap.add_argument("--only", default=",".join(SECTIONS), help=f"sections, comma-separated ({','.join(SECTIONS)})")
     ap.add_argument("--json", type=Path, default=HERE / "results" / "suite.json")
+    ap.add_argument("--before", type=Path, help="section whole: an older checkout, measured in the same run")
     a = ap.parse_args()
     only = [s.strip() for s in a.only.split(",") if s.strip()]
     bad = [s for s in only if s not in SECTIONS]
+    if a.before is not None and not (a.before / "hil" / "__init__.py").is_file():
+        ap.error(f"--before {a.before}: not a checkout of the rig (no hil/__init__.py)")
     if bad or a.repeat < 1 or not a.duration > 0:
         ap.error(f"unknown section(s) {', '.join(bad)} (expected {', '.join(SECTIONS)})" if bad
                  else "--repeat must be >= 1 and --duration > 0")
@@ -474,6 +490,10 @@ def main() -> None:
             res["scaling"] = section_scaling((0.5, 1.0) if a.quick else (1.0, 10.0, 60.0))
         elif s == "peers":
             res["peers"] = section_peers(0.5 if a.quick else 3.0, rep, res.get("rtf", []))
+        elif s == "whole":
+            import whole_process
+            res["whole"] = whole_process.measure(whole_process.versions_of(a.before), rep,
+                                                 ["eckf_sensored_step"] if a.quick else None)
     res["suite_wall_s"] = time.perf_counter() - t0
     print_tables(res)
     a.json.parent.mkdir(parents=True, exist_ok=True)

@@ -172,20 +172,59 @@ def results_phase(versions: dict[str, Path], repeat: int, duration: float = 10.0
     return out
 
 
+#: Issue 19's goals: whole process (simulated s per wall s) of every single-run preset, the
+#: README's main job's; start-up (imports and kernel load, s); figures and report of a 10 s run (s).
+GOAL_WHOLE, GOAL_MAIN_JOB, MAIN_JOB = 1.5, 2.0, "eckf_sensored_step"
+GOAL_START_UP_S, GOAL_RESULTS_S = 0.5, 1.0
+
+
+def _verdict(value: float, goal: float, below: bool = False) -> str:
+    return "met" if (value < goal if below else value >= goal) else "NOT met"
+
+
 def print_tables(res: dict) -> None:
     names = list(res["versions"])
+    last = names[-1]
     print(f"\nwhole process, simulated s per wall s (fastest of {res['repeat']}), and the loop alone:")
-    print(f"  {'preset':26s} {'sim s':>6s} " + " ".join(f"{n + ' whole':>14s} {n + ' loop':>12s}" for n in names))
+    print(f"  {'preset':26s} {'sim s':>6s} " + " ".join(f"{n + ' whole':>14s} {n + ' loop':>12s}" for n in names)
+          + "  goal (whole)")
     for r in res.get("presets", []):
+        goal = GOAL_MAIN_JOB if r["preset"] == MAIN_JOB else GOAL_WHOLE
         print(f"  {r['preset']:26s} {r['sim_s']:6.1f} "
-              + " ".join(f"{r[n]['rtf_whole']:13.2f}x {r[n]['rtf_loop']:11.2f}x" for n in names))
+              + " ".join(f"{r[n]['rtf_whole']:13.2f}x {r[n]['rtf_loop']:11.2f}x" for n in names)
+              + f"  >= {goal:g}: {_verdict(r[last]['rtf_whole'], goal)}")
     print("\nstart-up (s):")
     for key in ("interpreter_s", "imports_s", "build_nodes_s", "run_10ms_whole_s"):
         print(f"  {key:22s} " + " ".join(f"{n}: {res['start_up'][n][key]:.3f}" for n in names))
+    su = res["start_up"][last]
+    up = su["imports_s"] + su["build_nodes_s"]
+    print(f"  imports + kernel load ({last}): {up:.3f} s, goal < {GOAL_START_UP_S:g}: "
+          f"{_verdict(up, GOAL_START_UP_S, below=True)}")
     print("\nfigures and report of a 10 s run (s):")
     for n in names:
         r = res["results_phase"][n]
-        print(f"  {n}: {r['figures_and_report_s']:.2f} (figures {r['figures_s']:.2f}, report {r['report_s']:.2f})")
+        print(f"  {n}: {r['figures_and_report_s']:.2f} (figures {r['figures_s']:.2f}, report {r['report_s']:.2f})"
+              + (f", goal < {GOAL_RESULTS_S:g}: {_verdict(r['figures_and_report_s'], GOAL_RESULTS_S, True)}"
+                 if n == last else ""))
+
+
+def measure(versions: dict[str, Path], repeat: int, only: list[str] | None = None,
+            with_presets: bool = True) -> dict:
+    """The whole measurement (what :func:`main` and ``benchmarks/suite.py --only whole`` run)."""
+    res: dict = {"versions": {n: str(v) for n, v in versions.items()}, "repeat": repeat}
+    t0 = time.perf_counter()
+    warm_up(versions, only)
+    res["start_up"] = start_up(versions, max(repeat, 3))
+    res["results_phase"] = results_phase(versions, repeat)
+    if with_presets:
+        res["presets"] = presets(versions, repeat, only)
+    res["wall_s"] = time.perf_counter() - t0
+    return res
+
+
+def versions_of(before: Path | None) -> dict[str, Path]:
+    """This checkout ("after"), after an older one ("before") if given."""
+    return {"after": ROOT} if before is None else {"before": before.resolve(), "after": ROOT}
 
 
 def main() -> None:
@@ -198,16 +237,8 @@ def main() -> None:
     a = ap.parse_args()
     if a.repeat < 1 or (a.before is not None and not (a.before / "hil" / "__init__.py").is_file()):
         ap.error("--repeat must be >= 1 and --before a checkout of the rig (with hil/__init__.py)")
-    versions = {"after": ROOT} if a.before is None else {"before": a.before.resolve(), "after": ROOT}
     only = [s.strip() for s in a.only.split(",")] if a.only else None
-    res = {"versions": {n: str(v) for n, v in versions.items()}, "repeat": a.repeat}
-    t0 = time.perf_counter()
-    warm_up(versions, only)
-    res["start_up"] = start_up(versions, max(a.repeat, 3))
-    res["results_phase"] = results_phase(versions, a.repeat)
-    if not a.no_presets:
-        res["presets"] = presets(versions, a.repeat, only)
-    res["wall_s"] = time.perf_counter() - t0
+    res = measure(versions_of(a.before), a.repeat, only, not a.no_presets)
     print_tables(res)
     a.json.parent.mkdir(parents=True, exist_ok=True)
     a.json.write_text(json.dumps(res, indent=2) + "\n")

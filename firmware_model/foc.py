@@ -1,7 +1,7 @@
 """Direct field-oriented control: four PI loops (speed, flux, i_d, i_q) with decoupling.
 
 The rotor-flux frame (d along the estimated scaled rotor flux psi_R) follows from the
-inverse-Gamma model (DESIGN.md sec. 3) rotated by the flux angle theta (omega_s = dtheta/dt):
+inverse-Gamma model (docs/notation.md, the model) rotated by the flux angle theta (omega_s = dtheta/dt):
 
     L_sigma di/dt = -(R_s + R_R) i - j omega_s L_sigma i + (a22 - j omega) psi + u
 

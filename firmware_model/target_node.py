@@ -1,6 +1,6 @@
 """The target node: the board's fixed-step task wrapped with bus I/O and a task timer.
 
-The task is triggered by the bench's ``BENCH_Meas`` frame of sample k (as the board's
+The task is triggered by the bench's measurement frame of sample k (``BENCH_Adc``, or ``BENCH_Meas``) (as the board's
 PWM-synchronous interrupt), runs :class:`~firmware_model.app.TargetApplication` and answers
 with ``TGT_Pwm`` (and ``TGT_Telemetry`` every ``telemetry_every`` samples). It measures its
 own turnaround time (frame received to duties sent, ``time.perf_counter_ns``) and counts an

@@ -1,6 +1,6 @@
 """The bench node: the plant wrapped with bus I/O; the time master of the lockstep.
 
-Sample k: ``sample(k)`` reads the sensors at t_k = k T_s and sends ``BENCH_Meas`` (and
+Sample k: ``sample(k)`` reads the sensors at t_k = k T_s and sends the measurement (and
 ``BENCH_Truth``, and the heartbeat every 10 ms); ``advance(k)`` integrates the plant over
 [t_k, t_k+1] with the duties of sample k-1 (the one-period computation delay of the
 board: the duties computed from the samples of k are applied from t_k+1). A ``TGT_Pwm``

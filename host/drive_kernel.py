@@ -38,7 +38,7 @@ zero crossing (Coulomb brake) ends a step early at the crossing (secant-located)
 clamp or the stick test takes over. On intervals of a few to 50 us the RK4 error is below
 1e-12 relative (tests/test_power_stage.py checks 1e-9 against a reference 64 times finer).
 
-Motor equations: host/motor.py (1)-(4), with a22 = R_R/L_M(|psi_R|) under saturation:
+Motor equations: host/motor.py (M1)-(M4), with a22 = R_R/L_M(|psi_R|) under saturation:
 L_M(psi) = L_M0/(1 + beta |psi|^S), normalised so that L_M(psi_rated) is the motor set's L_M.
 
 Inside the kernels: ``prm`` = (a11, a21, a22, f1, p, 1.5 p/J, F/J, 1/J), a

@@ -1,11 +1,14 @@
 """Induction motor: inverse-Gamma model in the stationary frame.
 
-Space vectors (amplitude-invariant Clarke), DESIGN.md sec. 3::
+Space vectors (amplitude-invariant Clarke), docs/notation.md, the model::
 
-    di_s/dt   = -a11 i_s + f1 (a22 - j w) psi_R + f1 u_s            (1)
-    dpsi_R/dt =  a21 i_s - (a22 - j w) psi_R                         (2)
-    T_e       = 1.5 p Im(conj(psi_R) i_s)                            (3)
-    J dw_m/dt = T_e - F w_m - T_L - T_c sgn(w_m),  dtheta_m/dt = w_m (4)
+    di_s/dt   = -a11 i_s + f1 (a22 - j w) psi_R + f1 u_s            (M1)
+    dpsi_R/dt =  a21 i_s - (a22 - j w) psi_R                         (M2)
+    T_e       = 1.5 p Im(conj(psi_R) i_s)                            (M3)
+    J dw_m/dt = T_e - F w_m - T_L - T_c sgn(w_m),  dtheta_m/dt = w_m (M4)
+
+(M1)-(M3) are the ECKF paper's (1)-(5) (:mod:`induction_motor.coefficients` numbers them as the
+paper does); (M4) is the paper's mechanics with the load and the brake of this bench.
 
 with w = p w_m. ``T_L`` is an active (signed) load torque, ``T_c >= 0`` the
 magnitude of a passive Coulomb torque (powder brake + drag) with stiction:
@@ -14,7 +17,7 @@ stays exactly at rest while |T_e - T_L| <= T_c).
 
 Integration: classical RK4 over ``n_sub`` substeps of T_s/n_sub with u_s held
 (zero-order hold). With an imposed speed (``w_m_fixed``) the electrical
-system (1)-(2) is linear time-invariant, so it is discretised exactly (ZOH
+system (M1)-(M2) is linear time-invariant, so it is discretised exactly (ZOH
 matrix exponential, computed once) instead.
 """
 
@@ -66,7 +69,7 @@ class InductionMotor:
 
     State: ``i_s``, ``psi_R`` (complex, A and Wb), ``w_m`` (mech rad/s),
     ``theta_m`` (rad, unwrapped). ``w_m_fixed`` (settable) imposes the speed
-    like a speed-controlled dynamometer; ``None`` gives free mechanics (4).
+    like a speed-controlled dynamometer; ``None`` gives free mechanics (M4).
     """
 
     def __init__(
@@ -102,7 +105,7 @@ class InductionMotor:
         self.params = params
         self.coefficients = c = MotorCoefficients.from_params(params)
         self._p = c.p
-        self._cT = torque_constant(params.p)      # T_e = cT Im(conj(psi) i)   (3)
+        self._cT = torque_constant(params.p)      # T_e = cT Im(conj(psi) i)   (M3)
         # the kernel's argument: a plain tuple (a NamedTuple costs numba's dispatch ~2.5 us a call)
         self._prm = tuple(c)
         self._update_fixed()
@@ -120,7 +123,7 @@ class InductionMotor:
             self.w_m = float(value)
 
     def _update_fixed(self) -> None:
-        """Exact ZOH discretisation of (1)-(2) at the imposed speed."""
+        """Exact ZOH discretisation of (M1)-(M2) at the imposed speed."""
         w = self._w_m_fixed
         if w is None:
             return
@@ -152,7 +155,7 @@ class InductionMotor:
     # -- outputs --------------------------------------------------------------
     @property
     def T_e(self) -> float:
-        """Electromagnetic torque (3): 1.5 p (psi_a i_b - psi_b i_a), N m."""
+        """Electromagnetic torque (M3): 1.5 p (psi_a i_b - psi_b i_a), N m."""
         ps = self.psi_R
         i = self.i_s
         return self._cT * (ps.real * i.imag - ps.imag * i.real)
@@ -183,7 +186,7 @@ class InductionMotor:
         T_L: float,
         T_c: float = 0.0,
     ) -> tuple[complex, complex, float, float]:
-        """Right-hand side (1), (2), (4): (di_s, dpsi_R, dw_m, dtheta_m).
+        """Right-hand side (M1), (M2), (M4): (di_s, dpsi_R, dw_m, dtheta_m).
 
         The Coulomb term uses sgn(w_m) with sgn(0) = 0 (no stiction logic).
         """
@@ -214,8 +217,8 @@ class InductionMotor:
     def step_open(self, T_L: float = 0.0, T_c: float = 0.0) -> None:
         """Advance one T_s with the inverter gates off (stator open, i_s = 0).
 
-        Then T_e = 0, the mechanics (4) coast with constant forcing and are
-        solved in closed form (with the stick-slip logic), and (2) gives
+        Then T_e = 0, the mechanics (M4) coast with constant forcing and are
+        solved in closed form (with the stick-slip logic), and (M2) gives
         exactly psi_R(t) = psi_R(0) exp(-a22 t + j p (theta_m(t) - theta_m(0))).
         """
         self.i_s = 0j

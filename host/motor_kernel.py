@@ -1,7 +1,7 @@
 """The motor's integration step as a kernel: a plain function that runs as it is or compiled
 (:mod:`fastpath`, the ``fast`` extra), the arithmetic of :class:`host.motor.InductionMotor`.
 
-Classical RK4 of (1), (2), (4) over ``n_sub`` substeps with u_s held, and the Karnopp
+Classical RK4 of (M1), (M2), (M4) of host/motor.py over ``n_sub`` substeps with u_s held, and the Karnopp
 stick-slip handling of the Coulomb torque T_c (the speed crossing zero within a substep is
 found by linear interpolation, the shaft stops exactly, then the stick test). ``prm`` is a
 :class:`MotorCoefficients`, passed as a plain tuple (see its docstring).
@@ -17,14 +17,14 @@ from induction_motor.coefficients import torque_constant
 
 
 class MotorCoefficients(NamedTuple):
-    """The motor's coefficients as the kernels take them: (1), (2) and (4) of host/motor.py.
+    """The motor's coefficients as the kernels take them: (M1), (M2) and (M4) of host/motor.py.
 
     The kernels get ``tuple(coefficients)``, a plain tuple, and unpack it with these names in
     this order (``tests/test_kernels.py`` checks it): numba's dispatcher types a NamedTuple
     argument about 2.5 us slower per call than a plain tuple (measured on numba 0.68), once
     per sample."""
 
-    a11: float      # (R_s + R_R)/L_sigma, eq. (1)
+    a11: float      # (R_s + R_R)/L_sigma, (M1)
     a21: float      # R_R
     a22: float      # R_R/L_M
     f1: float       # 1/L_sigma

@@ -1,6 +1,6 @@
 """Induction-motor parameter sets in the inverse-Gamma form.
 
-Notation (DESIGN.md sec. 3): the inverse-Gamma model has the stator leakage
+Notation (docs/notation.md, the model): the inverse-Gamma model has the stator leakage
 ``L_sigma`` (= the ECKF paper's ``L_e = sigma L_s``), the magnetising
 inductance ``L_M`` and the rotor resistance ``R_R``; its rotor flux is the
 ECKF's "scaled rotor flux" ``psi_R = (L_m/L_r) Phi_r``. With the T-model
@@ -12,7 +12,7 @@ and with the ECKF form (``R_s, L_s, L_e, tau_r``)::
 
     L_sigma = L_e,  L_M = L_s - L_e,  R_R = L_M/tau_r   (tau_r = L_r/R_r)
 
-The model coefficients (ECKF paper eq. 1-5, DESIGN.md sec. 3)::
+The model coefficients (ECKF paper eq. 1-5, docs/notation.md, the model)::
 
     a11 = (R_s + R_R)/L_sigma,  a21 = R_R,  a22 = R_R/L_M,  f1 = 1/L_sigma
 

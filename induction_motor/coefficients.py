@@ -2,7 +2,7 @@
 
 One place for the formulas that the bench's motor (``host/``) and the firmware's model of it
 (``firmware_model/``) both need; docs/notation.md has the symbols. The rig's model is the
-inverse-Gamma model (R_s, L_sigma, L_M, R_R, p, J, F; DESIGN.md sec. 3), which is the ECKF
+inverse-Gamma model (R_s, L_sigma, L_M, R_R, p, J, F; docs/notation.md, the model), which is the ECKF
 paper's (Alonge et al. 2014, eqs. 1-8) with L_e = L_sigma and L_s - L_e = L_M::
 
     di_s/dt   = -a11 i_s + f1 (a22 - j w) psi_R + f1 u_s            (1)-(2)

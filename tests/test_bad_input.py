@@ -438,12 +438,14 @@ BAD_RUNS = {
                            "duration: expected a number"),
     "duration-under-a-sample": (["--duration", "1e-6"], "--duration 1e-06: shorter than one sample"),
     "parquet-without-pyarrow": (["--signals-format", "parquet"], "--signals-format 'parquet' needs pyarrow"),
+    "mf4-without-asammdf": (["--signals-format", "mf4"], "--signals-format 'mf4' needs asammdf"),
 }
 
 
 @pytest.mark.parametrize("case", sorted(BAD_RUNS))
 def test_failed_run_leaves_the_earlier_run_as_it_was(earlier, tmp_path, capsys, monkeypatch, case):
     monkeypatch.setitem(sys.modules, "pyarrow", None)          # as if pyarrow were not installed
+    monkeypatch.setitem(sys.modules, "asammdf", None)          # and asammdf
     extra, fragment = BAD_RUNS[case]
     exp = PRESET
     if case == "invalid-experiment":

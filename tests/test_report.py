@@ -109,6 +109,16 @@ def test_export_optional_formats(runs, tmp_path, fmt, module):
             assert np.allclose(mdf.get("Tru_Speed").samples, hgo.signals["Tru_Speed"], equal_nan=True)
 
 
+def test_run_writes_its_signals_as_mf4(tmp_path):
+    pytest.importorskip("asammdf")
+    out = tmp_path / "r"
+    r = hil("run", "eckf_sensored_step", "--duration", "0.02", "--signals-format", "mf4", "--out", out,
+            "--no-figures", "--no-report", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    sig = read_signals(out / "signals.mf4")
+    assert len(sig["Tru_Speed"]) == 200 and np.isfinite(sig["Tru_Speed"]).all()
+
+
 def test_replay_onto_a_bus(runs):
     hgo, _ = runs
     ch = f"r{uuid.uuid4().hex[:8]}"

@@ -1,6 +1,6 @@
 """The speed-adaptive flux observer of Kubota, Matsuse, Nakano (1993): the HGO paper's baseline.
 
-A full-order observer of the inverse-Gamma model (DESIGN.md sec. 3) with the speed treated
+A full-order observer of the inverse-Gamma model (docs/notation.md, the model) with the speed treated
 as a parameter, in complex form:
 
     di^/dt   = -a11 i^ + f1 (a22 - j w^) psi^ + f1 u + g1 (i^ - i)

@@ -5,8 +5,9 @@ An estimator is a plain object stepped once per sample with numbers (no I/O, no 
     step(i_alpha, i_beta, u_alpha, u_beta, w_m_meas, theta_m_meas) -> None
 
 with the stator currents sampled at t_k, the stator voltage that the inverter applies over
-[t_k, t_k+1] (known at k because of the one-period computation delay: it is the command of
-sample k-1, reconstructed from the duties and the measured DC link), and the encoder speed
+[t_k, t_k+1] (known at k because of the computation delay: it is the command of sample k-d,
+d = 1 with the papers' one-period delay, 2 where the bus takes longer than a period
+(``[target] output_delay``); reconstructed from the duties and the measured DC link), and the encoder speed
 and shaft angle (used only by estimators that need them, e.g. the current model; a
 sensorless estimator must ignore them). After ``step`` it exposes
 its estimates of sample k: ``w_m_hat`` (mechanical rad/s), ``psi_alpha``, ``psi_beta``

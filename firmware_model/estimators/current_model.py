@@ -11,7 +11,7 @@ from induction_motor.coefficients import rotor_flux_step
 class CurrentModelObserver:
     """The current model in rotor coordinates, on the measured shaft angle.
 
-    In the stationary frame dpsi_R/dt = a21 i_s - (a22 - j w) psi_R (DESIGN.md sec. 3;
+    In the stationary frame dpsi_R/dt = a21 i_s - (a22 - j w) psi_R (docs/notation.md, the model;
     Alonge et al. eq. 7). In rotor coordinates (angle theta = p theta_m) the speed term
     drops out: dpsi^r/dt = a21 i^r - a22 psi^r, with i^r = i_s e^{-j theta}. Discretized
     exactly for i^r constant over the sample:

@@ -3,7 +3,7 @@ coordinates with the inverse Jacobian of the change of coordinates, eq. (12).
 
 State zeta = (i_ds, i_qs, Phi_dr, Phi_qr, omega) in the stationary frame (omega_1 = 0):
 T-model rotor flux Phi_r and *mechanical* speed omega, model (1) with the paper's two typos
-fixed (DESIGN.md sec. 3): the torque term is Phi_dr i_qs - Phi_qr i_ds and
+fixed (docs/notation.md, the model): the torque term is Phi_dr i_qs - Phi_qr i_ds and
 mu = 3 p L_m / (2 J L_r) has the pole pairs; the speed equation also has the viscous friction
 -F/J omega that the firmware knows (the paper's model has none), and the load torque is not
 known to the observer (T_l = 0, as on the paper's unloaded bench).

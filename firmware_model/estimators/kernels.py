@@ -1,4 +1,4 @@
-"""The per-sample arithmetic of the ECKF, the HGO and the adaptive observer as kernels:
+"""The per-sample arithmetic of the ECKF, the HGO, the adaptive observer and the EKF5 as kernels:
 plain functions that run as they are or compiled (:mod:`fastpath`, the ``fast`` extra).
 
 Each kernel's parameters are a record (:class:`EckfParams`, :class:`HgoParams`,

@@ -53,7 +53,7 @@ def _pos_float(s: str) -> float:
 
 # -- the options of hil run and hil rig, each declared once ----------------------------------------------
 TRACE_FORMATS = ["blf", "asc", "log"]
-SIGNALS_FORMATS = ["npz", "csv", "mat", "parquet"]
+SIGNALS_FORMATS = ["npz", "csv", "mat", "parquet", "mf4"]
 
 RUN_OPTIONS: dict[str, dict[str, Any]] = {
     "--out": dict(type=Path, default=None, help="run directory (default runs/<name>)"),

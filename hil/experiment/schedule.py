@@ -71,7 +71,7 @@ def table_entries(raw: Any, section: str, keys: dict[str, Any], src: str, kind: 
 
 # -- [[faults]] ----------------------------------------------------------------------------
 def validate_faults(raw: Any, cfg: dict[str, Any], src: str) -> list[dict[str, Any]]:
-    """[[faults]]: frame and node faults injected on the wire (hil/faults.py). Frame names are
+    """[[faults]]: frame and node faults injected on the wire (hil/running/faults.py). Frame names are
     checked against the DBC when the rig starts."""
     out = []
     missing = "required key is missing"

@@ -38,8 +38,9 @@ into the per-ID statistics with numpy every :data:`FOLD` frames and when they ar
 The hot path is lean on purpose (it runs 40,000 times a simulated second at 10 kHz): a queue
 entry is a short list, a frame that starts and ends before the time asked is started and
 delivered in one step, a sender's transmit queue is counted only when the channel's queue could
-hold :data:`TX_DEPTH` of its frames, and the stuff bits are counted by a compiled kernel where
-numba is installed (:class:`dbc.bitstream.FrameTimer`).
+hold :data:`TX_DEPTH` of its frames, and the stuff bits are counted through linked tables, a
+subscript a byte (:class:`dbc.bitstream.FrameTimer`). A numba kernel for the stuff bits was tried
+twice and is not used: in the rig it was no faster than the table walk (docs/performance.md).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The signal table of a run: one row per sample k, one column per decoded signal.
 
-Per-sample frames (``BENCH_Meas``, ``BENCH_Truth``, ``TGT_Pwm``, ``TGT_Telemetry``) land on
+Per-sample frames (``BENCH_Adc`` or ``BENCH_Meas``, ``BENCH_Truth``, ``TGT_Pwm``, ``TGT_Telemetry``) land on
 the row of their sample, found from their sequence counter (unwrapped), not from their
 timestamp, so that a trace with wall-clock timestamps (a real bus, processes) gives the same
 table; NaN where a frame is absent (e.g. decimated telemetry). The references (``HIL_Ref``)

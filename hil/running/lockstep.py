@@ -4,7 +4,7 @@ The bench is the time master. In one process (``hil run``) one sample k is:
 
     manager.tick(k)    references / parameter changes of sample k      (HIL_Ref, HIL_Param)
     bench.poll()       ... which the bench takes before sampling (as the target does)
-    bench.sample(k)    sensors at t_k                                  (BENCH_Meas, BENCH_Truth)
+    bench.sample(k)    sensors at t_k                        (BENCH_Adc [+ BENCH_Aux], BENCH_Truth)
     target.poll()      the task of sample k: duties for [t_k+1, t_k+2] (TGT_Pwm, TGT_Telemetry)
     target.tick(k)     the board's sample timer: a missing measurement is counted
     bench.advance(k)   plant over [t_k, t_k+1] with the duties of k-1
@@ -13,7 +13,7 @@ The bench is the time master. In one process (``hil run``) one sample k is:
 
 Across processes (``hil rig``, :mod:`hil.running.node`) each node runs its own share of the
 same sample: the bench ``sample(k)``, ``advance(k)`` and waits for the duties of k; the
-target's task runs when ``BENCH_Meas`` of k arrives; the manager ticks ahead of the bench.
+target's task runs when the measurement frame of k arrives; the manager ticks ahead of the bench.
 
 With wire time (:mod:`hil.interfaces.wire`, the default of ``hil run``) the frames take bus
 time, and one sample k is (:meth:`Lockstep.run_wired`):

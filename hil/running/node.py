@@ -1,8 +1,9 @@
-"""One rig node as an OS process on a named bus (started by ``hil rig``; see hil/multiproc.py).
+"""One rig node as an OS process on a named bus (started by ``hil rig``; see hil/running/multiproc.py).
 
     python -m hil.running.node {bench,target,manager,bench+manager} --dir RUN_DIR --interface IF
                        --channel CH [--clock lockstep|wall] [--trace-format blf|asc|log]
-                       [--cpu N] [--fifo] [--poll]
+                       [--overrun count|queue|stop] [--max-overruns N] [--rx-buffer BYTES]
+                       [--cpu N] [--fifo] [--poll] [--wait-logger]
 
 On the wall clock the bench, the schedule and the logger are one process, ``bench+manager``
 (:mod:`hil.running.node_bench_logger`); each process can be pinned to a core (``--cpu``), run
@@ -17,7 +18,7 @@ The experiment is ``RUN_DIR/experiment.json``; each node builds its part from th
 - start: the target and the bench announce themselves with their heartbeat; the manager
   sends the first ``LOOKAHEAD`` samples of the schedule and then ``HIL_Status`` RUNNING;
   the bench starts when it has seen the manager RUNNING and the target's heartbeat;
-- lockstep: the bench sends ``BENCH_Meas(k)``, integrates [t_k, t_k+1] with the duties of
+- lockstep: the bench sends its measurement frame of k (``BENCH_Adc``), integrates [t_k, t_k+1] with the duties of
   k-1 while the target computes, then waits for ``TGT_Pwm(k)`` (two processes busy at once);
   it never runs ahead of the manager's horizon (``HilSts_Sample``);
 - wall clock: the bench paces the samples on the real clock (absolute deadlines, sleep then
@@ -33,7 +34,8 @@ The experiment is ``RUN_DIR/experiment.json``; each node builds its part from th
   process that has exited is lost at once; a live one is waited for, up to ``LOCKSTEP_SILENCE``
   s of silence (a process stopped or hung that long is gone for any purpose);
 - SIGTERM/SIGINT make a node go to its safe state, say so on the bus, and exit. Exit codes:
-  0 done, 3 peer lost, 4 stopped.
+  0 done, 3 peer lost, 4 stopped, 5 the trace or the decoded rows could not be written; 1 an
+  error (its traceback in ``node-ROLE.error`` in the run directory).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The target as a process of ``hil rig``: the board's task runs on each ``BENCH_Meas`` frame.
+"""The target as a process of ``hil rig``: the board's task runs on each measurement frame.
 
 It announces itself with its heartbeat until the bench starts; then every frame is handled as
 it comes. The bench gone makes it go to SAFE (PWM off, fault BENCH_LOST): on the wall clock no
