@@ -8,9 +8,10 @@ delay, duplicate, reorder, corrupt, error_frame) hits BENCH_Adc and TGT_Pwm at `
 either node goes off the bus for 0.3 ms about every 5 s. It reports the frames sent, received
 and lost, what the receivers detected against what was injected
 (:func:`hil.running.faults.detection_check`), the final states, and reads the trace file back to
-check that it holds every frame that reached the bus; and samples its own resident set every 2 s,
-so that memory that grows with the run shows (flat: at most 10 % from a quarter of the run to
-its end).
+check that it holds every frame that reached the bus; and samples its own resident set every
+0.5 s, so that memory that grows with the run shows (flat: at most 10 % from a quarter of the
+sample loop to its end). The loop is what must not grow; the results phase after it holds a few
+whole columns at a time (docs/performance.md) and is reported apart, with the overall peak.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ def soak_experiment(minutes: float, rate: float, seed: int, wire_time: bool = Fa
 class RssSampler(threading.Thread):
     """This process's resident set (MB) every ``every`` seconds while the soak runs."""
 
-    def __init__(self, every: float = 2.0) -> None:
+    def __init__(self, every: float = 0.5) -> None:
         super().__init__(daemon=True)
         self.every, self.curve, self.stop = every, [], threading.Event()
         self.t0 = time.perf_counter()
@@ -67,17 +68,20 @@ class RssSampler(threading.Thread):
                 if line.startswith("VmRSS:"):
                     self.curve.append((round(time.perf_counter() - self.t0, 1), int(line.split()[1]) / 1024))
 
-    def summary(self) -> dict:
-        c = self.curve
+    def summary(self, loop_end: float) -> dict:
+        """The loop's curve (the samples taken by ``loop_end``, s from the start) at a quarter, half
+        and 95 % of it, its growth, the largest sample after it (the results phase) and the peak."""
+        c = [x for x in self.curve if x[0] <= loop_end]
+        after = [m for t, m in self.curve if t > loop_end]
         if len(c) < 4:
             return {"samples": len(c)}
         q = {f: c[min(len(c) - 1, int(f * len(c)))][1] for f in (0.25, 0.5, 0.95)}
         return {"samples": len(c), "rss_mb_25": q[0.25], "rss_mb_50": q[0.5], "rss_mb_95": q[0.95],
-                "growth_25_to_95": q[0.95] / q[0.25] - 1.0,
+                "growth_25_to_95": q[0.95] / q[0.25] - 1.0, "results_max_mb": max(after, default=None),
                 "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
-FLAT = 0.10     # memory is flat: it grows by at most 10 % from a quarter of the run to its end
+FLAT = 0.10     # memory is flat: it grows by at most 10 % from a quarter of the loop to its end
 
 
 def soak(minutes: float, rate: float, seed: int, out: Path, wire_time: bool = False) -> dict:
@@ -89,6 +93,8 @@ def soak(minutes: float, rate: float, seed: int, out: Path, wire_time: bool = Fa
     wall = time.perf_counter() - t0
     rss.stop.set()
     m = res.metrics
+    proc = m.get("process", {})
+    loop_end = (t0 - rss.t0) + proc.get("build_s", 0.0) + proc.get("loop_s", wall)
     f = m["faults"]
     traced = Counter(msg.arbitration_id for msg in read_frames(res.trace) if not msg.is_error_frame)
     names = {int(k, 16) if isinstance(k, str) and k.startswith("0x") else k: k for k in f["frames_on_wire"]}
@@ -110,7 +116,7 @@ def soak(minutes: float, rate: float, seed: int, out: Path, wire_time: bool = Fa
         "final": {"bench_state": m["nodes"]["bench"]["state"], "target_state": m["nodes"]["target"]["state"],
                   "target_trips": m["nodes"]["target"]["trips"], "ended": m["ended"]},
         "speed_tracking_rms": m["speed_tracking"].get("steady", {}).get("rms"),
-        "memory": rss.summary(),
+        "memory": rss.summary(loop_end),
         "rig_frame_loss": {k: m[k] for k in ("frame_loss", "trace_complete") if k in m},
         "recorder": m["nodes"].get("recorder", {}),
     }
@@ -142,9 +148,10 @@ def main() -> int:
     mem = r["memory"]
     flat = mem.get("growth_25_to_95", 0.0) <= FLAT
     if "rss_mb_25" in mem:
-        print(f"memory: {mem['rss_mb_25']:.0f} MB at a quarter of the run, {mem['rss_mb_50']:.0f} MB at half, "
-              f"{mem['rss_mb_95']:.0f} MB at the end ({100 * mem['growth_25_to_95']:+.1f} %; flat: {flat}), "
-              f"peak {mem['peak_mb']:.0f} MB")
+        res_mb = f"{mem['results_max_mb']:.0f} MB" if mem.get("results_max_mb") else "-"
+        print(f"memory in the loop: {mem['rss_mb_25']:.0f} MB at a quarter, {mem['rss_mb_50']:.0f} MB at half, "
+              f"{mem['rss_mb_95']:.0f} MB at its end ({100 * mem['growth_25_to_95']:+.1f} %; flat: {flat}); "
+              f"results phase up to {res_mb}; peak {mem['peak_mb']:.0f} MB")
     a.json.parent.mkdir(parents=True, exist_ok=True)
     a.json.write_text(json.dumps(r, indent=2) + "\n")
     print(f"wrote {a.json}")
