@@ -17,12 +17,14 @@ CPython does (no fastmath), so both paths give the same numbers to rounding
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 F = TypeVar("F", bound=Callable[..., Any])
 KERNEL_CHOICES = ("auto", "python", "numba")
 _compiled: dict[Callable[..., Any], Callable[..., Any]] = {}
+_uncached: list[str] = []      # the kernels compiled without a disk cache (numba found no writable place)
 
 
 def numba_available() -> bool:
@@ -47,11 +49,25 @@ def resolve(kernel: str) -> str:
 
 
 def compiled(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """``fn`` compiled by numba (nopython, cached on disk, no fastmath)."""
+    """``fn`` compiled by numba (nopython, cached on disk, no fastmath). Where numba finds no
+    writable place for its cache (the package's ``__pycache__`` read-only and no writable home:
+    a read-only container, a shared install), the kernels are compiled in memory each run, and
+    the first such kernel says so on stderr (``NUMBA_CACHE_DIR`` names a writable cache)."""
     c = _compiled.get(fn)
     if c is None:
         import numba
-        c = _compiled[fn] = numba.njit(cache=True, fastmath=False, nogil=True)(fn)
+        try:
+            c = numba.njit(cache=True, fastmath=False, nogil=True)(fn)
+        except RuntimeError as exc:         # "cannot cache function ...: no locator available"
+            if "cannot cache" not in str(exc):
+                raise
+            if not _uncached:
+                print(f"hil: numba cannot cache its compiled kernels here ({exc}); they are compiled "
+                      "in memory for this run (set NUMBA_CACHE_DIR to a writable directory to keep them)",
+                      file=sys.stderr, flush=True)
+            _uncached.append(fn.__name__)
+            c = numba.njit(cache=False, fastmath=False, nogil=True)(fn)
+        _compiled[fn] = c
     return c
 
 

@@ -14,3 +14,13 @@ class ExperimentError(HilError):
 class OutputError(HilError):
     """A file of the run could not be written (disk full, file too large, read-only, gone); the
     message names the file and the system's reason."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is (``hil`` sets the handler for its command): a run stops, writes
+    its results and says ``terminated``."""
+
+
+def on_sigterm(signum: int, frame: object) -> None:
+    """The SIGTERM handler: raise :class:`Terminated` in the main thread."""
+    raise Terminated()

@@ -248,3 +248,30 @@ def test_records_are_built_from_the_model():
     assert (f.params.i_d_ref_min, f.params.i_d_ref_max, f.params.k_T) == (-5.0, 5.0, 3.0)
     m = InductionMotor(get_motor("alonge2014"), 1e-4)
     assert m._prm == tuple(m.coefficients) and m.coefficients.a11 == get_motor("alonge2014").a11
+
+
+@needs_numba
+def test_kernels_compile_in_memory_where_numba_cannot_cache(monkeypatch, capsys):
+    """A read-only install with no writable home: numba refuses cache=True; the kernel is compiled
+    without a disk cache, once said on stderr, and gives the same numbers."""
+    import numba
+
+    real = numba.njit
+
+    def njit(*a, **k):
+        if k.get("cache"):
+            def refuse(fn):
+                raise RuntimeError(f"cannot cache function {fn.__name__!r}: no locator available for file 'x.py'")
+            return refuse
+        return real(*a, **k)
+
+    def add(x: float, y: float) -> float:
+        return x + 2.0 * y
+
+    monkeypatch.setattr(numba, "njit", njit)
+    monkeypatch.setattr(fastpath, "_uncached", [])
+    f = fastpath.compiled(add)
+    assert f(1.0, 2.0) == 5.0 and f is fastpath.compiled(add)
+    err = capsys.readouterr().err
+    assert "numba cannot cache its compiled kernels here" in err and "NUMBA_CACHE_DIR" in err
+    fastpath._compiled.pop(add, None)

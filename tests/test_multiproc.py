@@ -198,15 +198,19 @@ def test_killed_target_sends_the_bench_to_its_safe_state(tmp_path):
     check_killed_target(tmp_path, f"hil_uds:t{uuid.uuid4().hex[:8]}")
 
 
-def test_interrupted_rig_closes_the_trace(tmp_path):
+@pytest.mark.parametrize("sig, rc, ended", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
+def test_interrupted_rig_closes_the_trace(tmp_path, sig, rc, ended):
+    """Ctrl-C, or SIGTERM (a CI job cancelled, systemd, timeout): the nodes go safe, the trace is
+    closed with every frame, and run.json and metrics.json say how the run ended."""
     p, pids = _start_rig(tmp_path, f"hil_uds:t{uuid.uuid4().hex[:8]}")
-    p.send_signal(signal.SIGINT)
+    p.send_signal(sig)
     out, err = p.communicate(timeout=60)
-    assert p.returncode == 130 and "Traceback" not in out + err, (p.returncode, out[-1500:], err[-1500:])
+    assert p.returncode == rc and "Traceback" not in out + err, (p.returncode, out[-1500:], err[-1500:])
+    assert f"hil: {ended}" in err
     for pid in pids.values():
         assert not _alive(pid)
     run = json.loads((tmp_path / "run.json").read_text())
-    assert run["ended"] == "interrupted"
+    assert run["ended"] == ended
     frames = list(read_frames(tmp_path / "trace.blf"))
     assert len(frames) == json.loads((tmp_path / "metrics.json").read_text())["nodes"]["recorder"]["frames"]
 
@@ -226,8 +230,14 @@ def test_wall_clock_mode_reports_jitter(tmp_path):
     assert tim and tim[-1]["BenchTim_Overruns"] <= w["overruns"]             # on the bus too
 
 
-def test_channel_names_ending_in_digits_are_logged(tmp_path):
-    """A bus channel like 't123' must not leak into the trace's channel field (BLF has 16 bits)."""
+def test_channel_names_ending_in_digits_are_logged(tmp_path, monkeypatch):
+    """A bus channel like 't123' must not leak into the trace's channel field (BLF has 16 bits).
+    The rig is started from a directory with folders named like the rig's packages (a user's
+    own ``dbc/``): the node processes must not import them."""
+    cwd = tmp_path / "cwd"
+    for d in ("dbc", "experiments", "host", "hil"):
+        (cwd / d).mkdir(parents=True)
+    monkeypatch.chdir(cwd)
     r = run_rig(short("hgo_sensored_step", 0.05), tmp_path, f"hil_uds:t{os.getpid()}123", log=lambda *a: None)
     assert r.metrics["ended"] == "completed"
     assert {f.channel for f in read_frames(r.trace)} == {0}     # BLF channel 1, read back as 0

@@ -20,11 +20,13 @@ from __future__ import annotations
 import argparse
 import atexit
 import os
+import signal
 import sys
+import threading
 
 from dbc.codec import DbcError
 from hil.cli import a2l, budget, decode, list_, plot, replay, report, rig, run, target, vcan
-from hil.errors import HilError
+from hil.errors import HilError, Terminated, on_sigterm
 
 
 class _Parser(argparse.ArgumentParser):
@@ -55,23 +57,29 @@ def main(argv: list[str] | None = None) -> int:
             a.signals = [*a.signals, *extra]
         else:
             parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    main_thread = threading.current_thread() is threading.main_thread()
+    old_term = signal.signal(signal.SIGTERM, on_sigterm) if main_thread else None
     try:
         return a.func(a)
     except (HilError, DbcError) as exc:
         print(f"hil: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:        # Ctrl-C (130), or SIGTERM (Terminated: 143)
+        what = "terminated" if isinstance(exc, Terminated) else "interrupted"
         if a.cmd in ("run", "rig", "bench"):
-            print("hil: interrupted; the trace and run.json hold every frame sent so far", file=sys.stderr)
+            print(f"hil: {what}; the trace and run.json hold every frame sent so far", file=sys.stderr)
         else:
-            print("hil: interrupted", file=sys.stderr)
-        return 130
+            print(f"hil: {what}", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
     except BrokenPipeError:
         return 0
     except OSError as exc:   # a path the checks could not foresee (permissions, a full disk, ...)
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
         print(f"hil: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, old_term)
 
 
 def entry() -> None:

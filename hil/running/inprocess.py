@@ -31,7 +31,7 @@ import can
 
 from dbc import DBC_PATH
 from dbc.codec import RigCodec
-from hil.errors import HilError, OutputError
+from hil.errors import HilError, OutputError, Terminated, on_sigterm
 from hil.experiment import Experiment
 from hil.interfaces.virtual import WIRES
 from hil.interfaces.wire import Wires
@@ -54,16 +54,8 @@ __all__ = ["IN_PROCESS_INTERFACES", "NodeCrashedError", "RunRecord", "RunResult"
            "run_experiment", "write_results"]
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM during a run: handled as an interruption (the run's results are written)."""
-
-
 class NodeCrashedError(HilError):
     """A node raised during the run; its results up to then are written."""
-
-
-def _on_sigterm(signum: int, frame: object) -> None:
-    raise Terminated()
 
 
 def free_channel() -> str:
@@ -205,7 +197,7 @@ class _InProcessRun:
         ended, error = "completed", None
         wall0, cpu0, started = time.perf_counter(), time.process_time(), time.time()
         main = threading.current_thread() is threading.main_thread()
-        old_term = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
+        old_term = signal.signal(signal.SIGTERM, on_sigterm) if main else None
         wires = self.wires
         try:
             self._samples(loop, bar)

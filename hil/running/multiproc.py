@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -21,7 +22,7 @@ from pathlib import Path
 import can
 
 from dbc.codec import RigCodec
-from hil.errors import HilError
+from hil.errors import HilError, Terminated
 from hil.experiment import Experiment
 from hil.results.figure_worker import FigureWorker, worker_for
 from hil.results.rundir import RunRecord, RunResult, clear_outputs, reserve_run_json, write_results
@@ -135,8 +136,8 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
         # On the wall clock the supervisor looks seldom: each wake-up takes a node's core from it.
         ended = _supervise(procs, out, START_TIMEOUT + exp.duration * 1000 + 60, wall0, log,
                            SUPERVISE_WALL if clock == "wall" else 0.02)
-    except KeyboardInterrupt:
-        ended = "interrupted"
+    except KeyboardInterrupt as exc:        # Ctrl-C, or SIGTERM (hil.errors.Terminated)
+        ended = "terminated" if isinstance(exc, Terminated) else "interrupted"
         _stop(procs, out)
     finally:
         _terminate(procs)
@@ -150,6 +151,8 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
     finally:
         if drawer is not None:
             drawer.close()
+    if ended == "terminated":
+        raise Terminated
     if ended == "interrupted":
         raise KeyboardInterrupt
     return res
@@ -192,6 +195,22 @@ def _stop(procs: dict[str, subprocess.Popen], out: Path) -> None:
         time.sleep(0.1)
 
 
+def node_env() -> dict[str, str]:
+    """The environment of a node process. It runs with ``-P``: the working directory is not put
+    first on its ``sys.path``, where a user's own ``dbc/`` or ``experiments/`` folder would stand in
+    for the rig's packages; so the directory this process imported the rig from goes on
+    ``PYTHONPATH``, unless it is an installed copy's (the child finds that one itself)."""
+    import site
+
+    import hil
+    root = Path(hil.__file__).resolve().parents[1]
+    env = dict(os.environ)
+    installed = {Path(p).resolve() for p in [*site.getsitepackages(), site.getusersitepackages()]}
+    if root not in installed:
+        env["PYTHONPATH"] = os.pathsep.join([str(root), *filter(None, [env.get("PYTHONPATH")])])
+    return env
+
+
 def _writing(out: Path) -> bool:
     """Whether the bench's process is writing the trace after its loop (hil.running.node_bench_logger)."""
     from hil.running.node_bench_logger import WRITING
@@ -204,7 +223,7 @@ def _spawn(procs: dict[str, subprocess.Popen], procs_roles: dict[str, tuple[str,
     for proc in procs_roles:
         own = [*args, *(["--cpu", str(cpu_of[proc])] if cpu_of.get(proc) is not None else []),
                *(["--fifo"] if realtime else []), *(["--poll"] if poll_of.get(proc) else [])]
-        procs[proc] = subprocess.Popen([sys.executable, "-m", "hil.running.node", proc, *own],
+        procs[proc] = subprocess.Popen([sys.executable, "-P", "-m", "hil.running.node", proc, *own], env=node_env(),
                                        preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None)
         time.sleep(0.05)
     (out / "node-pids.json").write_text(json.dumps(
