@@ -7,13 +7,16 @@ the same files from it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import platform
 import re
 import shutil
+import signal
 import sys
+import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -23,7 +26,7 @@ import numpy as np
 
 from dbc import DBC_PATH
 from dbc.codec import RigCodec
-from hil.errors import OutputError
+from hil.errors import OutputError, Terminated
 from hil.results import metrics
 from hil.results.figure_worker import FigureWorker, FigureWorkerError
 from hil.results.figures import RUN_FIGURES
@@ -115,7 +118,16 @@ def write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tra
     """Signals, metrics.json, run.json (and the figures) of a finished or interrupted run.
 
     With a ``drawer`` (:mod:`hil.results.figure_worker`), the figures are drawn in its process
-    from the signals file while the metrics are computed here."""
+    from the signals file while the metrics are computed here. A Ctrl-C or SIGTERM meanwhile waits
+    for the results (:func:`results_held`)."""
+    with results_held(out, rec.ended):
+        return _write_results(out, plan, rec, codec, trace, trace_format, signals_format, figures, dbc_path,
+                              drawer)
+
+
+def _write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, trace: Path, trace_format: str,
+                   signals_format: str, figures: bool, dbc_path: str | Path,
+                   drawer: FigureWorker | None) -> RunResult:
     t0 = time.perf_counter()
     exp, board, n_done = plan.exp, plan.board, rec.samples
     T_s = board.T_s
@@ -264,6 +276,54 @@ def write_run_json(out: Path, run: dict[str, Any]) -> None:
             tmp.replace(path)
     except OSError as exc:
         raise OutputError(f"{path}: {exc.strerror or exc} (the run ended {run.get('ended')})") from None
+
+
+def mark_run_json(out: Path, ended: str, note: str) -> None:
+    """run.json of a run whose results will not be written (interrupted before its first sample,
+    or during its results): ``ended`` where it still says ``running``, and ``results`` = ``note``.
+    Best effort: the run is being stopped, and an error here must not hide why."""
+    try:
+        run = json.loads((out / "run.json").read_text())
+        if not isinstance(run, dict):
+            run = {}
+    except (OSError, ValueError):
+        run = {}
+    if run.get("ended", "running") == "running":
+        run["ended"] = ended
+    run["results"] = note
+    with contextlib.suppress(OutputError):
+        write_run_json(out, run)
+
+
+@contextlib.contextmanager
+def results_held(out: Path, ended: str) -> Iterator[None]:
+    """The results of a run whose samples have ended (``ended``): a first Ctrl-C or SIGTERM waits
+    until they are written (it is said on stderr) and is raised again after them, so that the run
+    stops with its metrics, signals and run.json; a second one abandons them, and run.json says so
+    (``results``). Only in the main thread (a sweep's workers keep their own handling)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+
+    def hold(signum: int, frame: object) -> None:
+        if caught:
+            raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt
+        caught.append(signum)
+        print("hil: writing the run's results (signals, metrics, figures) first; Ctrl-C again to leave "
+              "them unwritten", file=sys.stderr, flush=True)
+
+    old = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    except KeyboardInterrupt:
+        mark_run_json(out, ended, "not written: interrupted while they were written (the trace is complete)")
+        raise
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if caught:
+        raise Terminated() if caught[0] == signal.SIGTERM else KeyboardInterrupt
 
 
 #: What a run (single or sweep) writes at the top of its directory, besides trace.*, signals.* and

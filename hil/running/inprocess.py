@@ -37,7 +37,7 @@ from hil.interfaces.virtual import WIRES
 from hil.interfaces.wire import Wires
 from hil.results.bustiming import bus_timing
 from hil.results.figure_worker import FigureWorker, worker_for
-from hil.results.rundir import RunRecord, RunResult, clear_outputs, reserve_run_json, write_results
+from hil.results.rundir import RunRecord, RunResult, clear_outputs, mark_run_json, reserve_run_json, write_results
 from hil.results.signals import check_format
 from hil.running import nodes
 from hil.running.fault_report import fault_report
@@ -112,7 +112,14 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
     drawer = worker_for(figures, plan.n, signals_format)
     try:
         t0 = time.perf_counter()
-        r = _InProcessRun(plan, codec, out, interface, trace_format, xcp_client)
+        try:
+            r = _InProcessRun(plan, codec, out, interface, trace_format, xcp_client)
+        except BaseException as exc:    # stopped before its first sample: run.json says so, not "running"
+            ended = ("terminated" if isinstance(exc, Terminated) else "interrupted"
+                     if isinstance(exc, KeyboardInterrupt) else "failed")
+            mark_run_json(out, ended, f"not written: the run stopped before its first sample ({type(exc).__name__}"
+                                      + (f": {exc})" if str(exc) else ")"))
+            raise
         r.build_s = time.perf_counter() - t0
         return r.run(signals_format, figures, progress, dbc_path, drawer)
     finally:
