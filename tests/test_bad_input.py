@@ -371,6 +371,12 @@ BAD_ARGS = [
     (["rig", "{tmp}/longhold.toml"], "[xcp] hold_timeout: expected a number >= 0.1 and <= 100"),
     (["rig", "{tmp}/hold.toml", "--clock", "wall"], "[xcp] hold: only in lockstep"),
     (["target", "{tmp}/hold.toml", "--bus", "hil_uds:x", "--clock", "wall"], "[xcp] hold: only in lockstep"),
+    (["target", PRESET, "--bus", "hil_uds:x", "--clock", "wall", "--cpu", "-1"], "argument --cpu: CPU numbers"),
+    (["target", PRESET, "--bus", "hil_uds:x", "--out", ""], "argument --out: expected a directory, got an empty"),
+    (["run", PRESET, "--out", ""], "argument --out: expected a directory, got an empty path"),
+    (["run", "{tmp}/dotdot.toml"], "experiment name '..' cannot be a directory under runs/"),
+    (["run", "{tmp}/slash.toml"], "experiment name '/tmp/x' cannot be a directory under runs/"),
+    (["target", "{tmp}/slash.toml", "--bus", "hil_uds:x"], "experiment name '/tmp/x' cannot be a directory"),
 ]
 
 
@@ -384,6 +390,9 @@ def test_bad_arguments(runs, tmp_path, capsys, args, fragment):
     (tmp_path / "hold.toml").write_text(preset.replace(on, on + "\nhold = true"))
     (tmp_path / "badxcp.toml").write_text(preset.replace(on, on + "\ndto_rate = -1"))
     (tmp_path / "longhold.toml").write_text(preset.replace(on, on + "\nhold = true\nhold_timeout = 300"))
+    for stem, name in (("dotdot", ".."), ("slash", "/tmp/x")):
+        (tmp_path / f"{stem}.toml").write_text(f'name = "{name}"\nboard = "DS1103"\nmotor = "alonge2014"\n'
+                                               'duration = 0.01\n')
     subs = {"{tmp}": str(tmp_path), "{file}": str(tmp_path / "file"), "{dir}": str(tmp_path / "dir"),
             "{csvdir}": str(tmp_path / "out.csv"),
             "{blf}": str(runs["blf"] / "trace.blf"), "{run}": str(runs["blf"])}

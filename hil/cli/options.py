@@ -51,12 +51,19 @@ def _pos_float(s: str) -> float:
     return v
 
 
+def dir_arg(s: str) -> Path:
+    """A directory argument: not empty (``--out ''`` would be the working directory)."""
+    if not s.strip():
+        raise argparse.ArgumentTypeError("expected a directory, got an empty path")
+    return Path(s)
+
+
 # -- the options of hil run and hil rig, each declared once ----------------------------------------------
 TRACE_FORMATS = ["blf", "asc", "log"]
 SIGNALS_FORMATS = ["npz", "csv", "mat", "parquet", "mf4"]
 
 RUN_OPTIONS: dict[str, dict[str, Any]] = {
-    "--out": dict(type=Path, default=None, help="run directory (default runs/<name>)"),
+    "--out": dict(type=dir_arg, default=None, help="run directory (default runs/<name>)"),
     "--trace-format": dict(choices=TRACE_FORMATS, default="blf"),
     "--signals-format": dict(choices=SIGNALS_FORMATS, default="npz"),
     "--seed": dict(type=_seed, default=None, help="override the experiment's seed"),
@@ -81,8 +88,20 @@ def _first_existing(path: Path) -> Path:
     return p
 
 
+def default_out(name: str, suffix: str = "") -> Path:
+    """``runs/<name><suffix>``, the run directory without --out: the experiment's name must be one
+    path component (a shared experiment file must not write its run anywhere else)."""
+    d = f"{name}{suffix}"
+    if not name.strip() or d in (".", "..") or any(c in d for c in "/\\\0"):
+        raise HilError(f"experiment name {name!r} cannot be a directory under runs/ (it must not be empty, "
+                       f"'.' or '..', nor hold '/', '\\' or NUL): give the run directory with --out DIR")
+    return Path("runs") / d
+
+
 def check_out_dir(out: Path, flag: str = "--out") -> Path:
     """A directory that can be created or written to (not created here)."""
+    if "\0" in str(out):
+        raise HilError(f"{flag} {str(out)!r}: not a directory name (it holds NUL)")
     if out.exists() and not out.is_dir():
         raise HilError(f"{flag} {out}: exists and is not a directory")
     p = _first_existing(out.absolute())
@@ -131,7 +150,7 @@ def check_run_args(a: argparse.Namespace, exp: Any) -> Path:
     and its package, a duration of at least one sample. Returns the run directory."""
     from hil.results.signals import check_format
     from hil.running.plan import samples
-    out = a.out or Path("runs") / exp.name
+    out = a.out or default_out(exp.name)
     check_out_dir(out, "--out" if a.out else "run directory")
     check_format(a.signals_format, "--signals-format")
     duration = a.duration if a.duration is not None else exp.duration

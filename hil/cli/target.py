@@ -7,11 +7,22 @@ import argparse
 import json
 import signal
 import sys
-from pathlib import Path
 from typing import Any
 
-from hil.cli.options import add_run_options, check_out_dir, load_single_run
+from hil.cli.options import add_run_options, check_out_dir, default_out, dir_arg, load_single_run
 from hil.errors import HilError
+
+
+def _cpu(spec: str) -> int:
+    """One CPU this process may run on (as ``hil rig --cpus`` checks its list)."""
+    from hil.running.realtime import parse_cpus
+    try:
+        cpus = parse_cpus(spec)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix(f"--cpus {spec!r}: ")) from None
+    if cpus is None or len(cpus) != 1:
+        raise argparse.ArgumentTypeError(f"expected one CPU number, got {spec!r}")
+    return cpus[0]
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
@@ -19,12 +30,12 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     g = sub.add_parser("target", help="run only the virtual target of an experiment on a named bus")
     g.add_argument("experiment", help="experiment TOML file or preset name")
     g.add_argument("--bus", required=True, help="INTERFACE:CHANNEL, e.g. socketcan:vcan0, hil_uds:rig")
-    g.add_argument("--out", type=Path, default=None,
+    g.add_argument("--out", type=dir_arg, default=None,
                    help="directory for the target's results (default runs/NAME-target)")
     g.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep",
                    help="the bench's clock: lockstep (it waits for the duties) or wall; sets the target's "
                         "timeouts (docs/protocol.md)")
-    g.add_argument("--cpu", type=int, default=None, help="wall clock: pin the target to this CPU")
+    g.add_argument("--cpu", type=_cpu, default=None, help="wall clock: pin the target to this CPU")
     g.add_argument("--realtime", action="store_true", help="wall clock: SCHED_FIFO (the run says if refused)")
     g.add_argument("--poll", action="store_true",
                    help="wall clock: poll the socket instead of sleeping in it (give it a core of its own)")
@@ -46,7 +57,7 @@ def cmd_target(a: argparse.Namespace) -> int:
         check_no_hold(exp)
     RunPlan.of(exp, emulated=False)         # a configuration the target refuses: an error now
     check_bus_opens(a.bus, interface, channel)
-    out = check_out_dir(a.out or Path("runs") / f"{exp.name}-target", "--out" if a.out else "output directory")
+    out = check_out_dir(a.out or default_out(exp.name, "-target"), "--out" if a.out else "output directory")
     try:
         out.mkdir(parents=True, exist_ok=True)
         (out / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
