@@ -208,3 +208,17 @@ def test_an_entry_point_that_fails_to_load_names_its_distribution(tmp_path, monk
     with pytest.raises(EstimatorLoadError, match=r"estimator 'broken' \(entry point 'broken_plugin_mod:Est' of "
                                                  r"broken-plugin 0.2\): cannot load: ImportError: needs a library"):
         resolve("broken")
+
+
+def test_a_third_estimator_runs_and_the_run_says_it_has_no_telemetry_slot(tmp_path):
+    """TGT_Telemetry carries two estimators: a third one runs (its step time is measured) and the
+    run warns that its estimates are in no frame, instead of dropping them silently."""
+    from hil.results.report import plugin_warnings
+    res = run_experiment(_sensored(["hgo", "adaptive", "eckf"], duration=0.05), tmp_path / "run")
+    m = res.metrics
+    assert m["telemetry_slots"] == ["hgo", "adaptive"]
+    assert set(m["target_timing"]["estimators"]) == {"hgo", "adaptive", "eckf"}
+    w = [x for x in plugin_warnings(m) if "without a telemetry slot" in x]
+    assert len(w) == 1 and w[0].startswith("estimator(s) eckf ran without a telemetry slot")
+    two = run_experiment(_sensored(["hgo", "adaptive"], duration=0.05), tmp_path / "two").metrics
+    assert not [x for x in plugin_warnings(two) if "telemetry slot" in x]

@@ -105,7 +105,8 @@ def cmd_rig(a: argparse.Namespace) -> int:
         print(line)
     print(f"  exit codes {m['nodes']['exit_codes']}; wrote {res.trace}, {out / 'metrics.json'}")
     sys.stdout.flush()
-    for w in m.get("bus", {}).get("warnings", []) + xcp.warnings(m):
+    from hil.results.report import plugin_warnings
+    for w in m.get("bus", {}).get("warnings", []) + plugin_warnings(m) + xcp.warnings(m):
         print(f"  warning: {w}", file=sys.stderr)
     lost = loss_line(m.get("frame_loss", {}))
     if lost:

@@ -31,9 +31,16 @@ pre{background:#f7f7f7;padding:.8em;overflow:auto;font-size:.8em}.warn{color:#a4
 
 
 def plugin_warnings(m: dict[str, Any]) -> list[str]:
-    """A line per plug-in estimator that failed in the run (raised, or gave a non-finite estimate)."""
+    """A line per plug-in estimator that failed in the run (raised, or gave a non-finite estimate),
+    and one for the estimators that ran without a telemetry slot (TGT_Telemetry has two)."""
     tgt = m.get("nodes", {}).get("target", {})
     out = []
+    slots = m.get("telemetry_slots")
+    extra = [e for e in (m.get("target_timing", {}).get("estimators") or {}) if slots is not None and e not in slots]
+    if extra:
+        out.append(f"estimator(s) {', '.join(extra)} ran without a telemetry slot (TGT_Telemetry carries two: "
+                   f"{', '.join(slots)}): their estimates are in no frame, so not in the trace, the signals or "
+                   f"the estimation metrics (their step times are; XCP can measure their variables)")
     for name, r in (tgt.get("plugins") or {}).items():
         if r.get("errors"):
             f = r.get("first_error") or {}

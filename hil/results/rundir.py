@@ -152,6 +152,9 @@ def _write_results(out: Path, plan: RunPlan, rec: RunRecord, codec: RigCodec, tr
         "bus": _bus(rec, sizes, names, sim_time, plan),
         "sequence": sig.sequence() if n_done else {},
         "target_timing": metrics.timing(rec.turnarounds, T_s, rec.overruns, rec.estimator_ns),
+        # TGT_Telemetry carries two estimators (the feedback one first): the others run (their step
+        # times above, their variables over XCP) but their estimates are in no frame
+        "telemetry_slots": list(rec.slots),
         "nodes": rec.nodes,
         **rec.extra,
     }
