@@ -171,20 +171,31 @@ def _blf_reason(exc: BaseException) -> str:
 
 # -- ASC and candump .log: line by line, malformed lines skipped -------------------------------------
 class _Lines:
-    """A text file's lines for python-can's text readers, counted (1-based) for the errors."""
+    """A text file's lines for python-can's text readers, counted (1-based) for the errors. A last
+    line without its end of line is a line cut short (a copy or a write broken off): it is not
+    handed on (its frame would be a fragment) but recorded in ``cut``; ``ended`` says whether the
+    ASC trace's ``End TriggerBlock`` line was seen."""
 
     def __init__(self, f: TextIO) -> None:
         self.f = f
         self.lineno = 0
         self.line = ""
+        self.cut: tuple[int, str] | None = None
+        self.ended = False
 
     def __iter__(self) -> _Lines:
         return self
 
     def __next__(self) -> str:
-        self.line = next(self.f)
+        line = next(self.f)
         self.lineno += 1
-        return self.line
+        if not line.endswith("\n") and line.strip():
+            self.cut = (self.lineno, line)
+            raise StopIteration
+        self.line = line
+        if line.startswith("End TriggerBlock"):
+            self.ended = True
+        return line
 
     def close(self) -> None:
         """Nothing: python-can's reader closes its file when done; the caller does."""
@@ -238,14 +249,27 @@ def _text_frames(path: Path, st: _Read) -> Iterator[can.Message]:
             except (ValueError, IndexError, KeyError, TypeError) as exc:
                 raise HilError(f"{path}: line {lines.lineno}: cannot read {_clip(lines.line)!r}: "
                                f"{_one_line(exc)}") from None
+            _text_end(lines, st, "no 'End TriggerBlock' line, which ends every ASC trace" if not lines.ended else None)
             return
         st.note = "no line in candump -L format '(TIME) IFACE ID#DATA'"
         while True:   # a candump line stands alone: after a bad one, a new reader goes on
             try:
                 yield from can.CanutilsLogReader(lines)
+                _text_end(lines, st, None)
                 return
             except (ValueError, IndexError, KeyError, TypeError) as exc:
                 st.malformed.append((lines.lineno, lines.line, _one_line(exc)))
+
+
+def _text_end(lines: _Lines, st: _Read, missing_end: str | None) -> None:
+    """A text trace read to its end: cut short if its last line has no end of line (that line is
+    left out) or, for ASC, if it has no ``End TriggerBlock``."""
+    if lines.cut is not None:
+        lineno, line = lines.cut
+        st.truncated = (f"the file is truncated (its last line, line {lineno} {_clip(line)!r}, has no end of "
+                        f"line; left out)")
+    elif missing_end:
+        st.truncated = f"the file may be truncated ({missing_end})"
 
 
 # -- the other python-can formats (.csv, .trc, .mf4, .db) --------------------------------------------

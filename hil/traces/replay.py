@@ -19,7 +19,7 @@ import can
 from dbc import DBC_PATH
 from dbc.codec import RigCodec
 from hil.errors import HilError
-from hil.traces.readers import check_trace_path, read_frames, wanted_ids
+from hil.traces.readers import check_trace_path, read_frames, wanted_ids, warn_stderr
 
 
 def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed: float = 1.0,
@@ -27,7 +27,8 @@ def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed
     """Send the frames of ``trace`` onto the bus ``bus_spec`` (INTERFACE:CHANNEL); returns how
     many were sent. The arguments, the trace file and the bus are checked before the first
     frame goes out; a trace that turns out corrupt part-way stops the replay with an error
-    that says how many frames were sent."""
+    that says how many frames were sent. A frame of a DBC message whose length is not the
+    message's is not sent (a real target must not get a fragment), counted and warned about."""
     import math
 
     from hil.running.multiproc import parse_bus
@@ -35,8 +36,21 @@ def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed
     if not (speed > 0 and math.isfinite(speed)):
         raise HilError(f"--speed {speed}: expected a positive, finite time scale")
     check_trace_path(trace)
-    wanted = wanted_ids(RigCodec(dbc, protocol=False), ids, dbc) if ids else None
-    frames = (m for m in read_frames(trace) if wanted is None or m.arbitration_id in wanted)
+    codec = RigCodec(dbc, protocol=False)
+    wanted = wanted_ids(codec, ids, dbc) if ids else None
+    length = {c.frame_id: c.length for c in codec.by_name.values()}
+    bad: dict[str, int] = {}
+
+    def fits(m: can.Message) -> bool:
+        """A frame of a DBC message with another length is not sent (a fragment, a foreign layout)."""
+        want = length.get(m.arbitration_id)
+        if want is None or m.is_error_frame or m.is_remote_frame or len(m.data) == want:
+            return True
+        name = codec.by_id[m.arbitration_id].name
+        bad[name] = bad.get(name, 0) + 1
+        return False
+
+    frames = (m for m in read_frames(trace) if (wanted is None or m.arbitration_id in wanted) and fits(m))
     try:
         bus = can.Bus(interface=interface, channel=channel, fd=True)
     except Exception as exc:  # python-can and its drivers raise many types
@@ -67,4 +81,7 @@ def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed
         with contextlib.suppress(NotImplementedError, can.CanError):   # not every bus has a TX buffer
             bus.flush_tx_buffer()
         bus.shutdown()
+        if bad:
+            warn_stderr(f"{trace}: did not send {sum(bad.values())} frames whose length does not fit their "
+                        f"message in {Path(dbc).name} ({', '.join(f'{k} {v}' for k, v in sorted(bad.items()))})")
     return n
