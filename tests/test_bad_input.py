@@ -372,6 +372,11 @@ BAD_ARGS = [
     (["rig", "{tmp}/hold.toml", "--clock", "wall"], "[xcp] hold: only in lockstep"),
     (["target", "{tmp}/hold.toml", "--bus", "hil_uds:x", "--clock", "wall"], "[xcp] hold: only in lockstep"),
     (["target", PRESET, "--bus", "hil_uds:x", "--clock", "wall", "--cpu", "-1"], "argument --cpu: CPU numbers"),
+    (["rig", PRESET, "--bus", "hil_uds:x", "--cpus", "0", "--overrun", "stop"],
+     "--overrun, --cpus: only with --clock wall"),
+    (["replay", "{blf}", "--bus", "virtual:x", "--fast", "--speed", "2"], "--speed 2 with --fast"),
+    (["decode", "{blf}", "--id", "0xFFFFFFFFFF"], "--id '0xFFFFFFFFFF': not a CAN identifier"),
+    (["run", "{tmp}/bigparam.toml"], "does not fit HIL_Param's float32 Param_Value"),
     (["target", PRESET, "--bus", "hil_uds:x", "--out", ""], "argument --out: expected a directory, got an empty"),
     (["run", PRESET, "--out", ""], "argument --out: expected a directory, got an empty path"),
     (["run", "{tmp}/dotdot.toml"], "experiment name '..' cannot be a directory under runs/"),
@@ -390,6 +395,9 @@ def test_bad_arguments(runs, tmp_path, capsys, args, fragment):
     (tmp_path / "hold.toml").write_text(preset.replace(on, on + "\nhold = true"))
     (tmp_path / "badxcp.toml").write_text(preset.replace(on, on + "\ndto_rate = -1"))
     (tmp_path / "longhold.toml").write_text(preset.replace(on, on + "\nhold = true\nhold_timeout = 300"))
+    head = 'board = "DS1103"\nmotor = "alonge2014"\nduration = 0.01\n'
+    (tmp_path / "bigparam.toml").write_text('name = "p"\n' + head + '[[schedule]]\nt = 0.0\n'
+                                            'param = { "fault.ia_offset" = 1e39 }\n')
     for stem, name in (("dotdot", ".."), ("slash", "/tmp/x")):
         (tmp_path / f"{stem}.toml").write_text(f'name = "{name}"\nboard = "DS1103"\nmotor = "alonge2014"\n'
                                                'duration = 0.01\n')
@@ -513,3 +521,11 @@ def test_vcan_never_touches_an_interface_that_is_not_can(capsys, monkeypatch, ac
     assert not ran and Path("/sys/class/net/lo").exists()
     rc, out, _err = cli(capsys, "vcan", "status", "lo")
     assert rc == 1 and out.startswith("lo: not a CAN interface")
+
+
+def test_a_bus_on_a_kernel_without_socketcan_says_so():
+    from hil.running.multiproc import bus_open_error
+    exc = OSError(97, "Address family not supported by protocol")
+    msg = bus_open_error("socketcan:vcan0", "socketcan", exc)
+    assert msg.startswith("--bus socketcan:vcan0: cannot open: [Errno 97]") and "this kernel has no SocketCAN" in msg
+    assert "no SocketCAN" not in bus_open_error("socketcan:vcan0", "socketcan", OSError(19, "No such device"))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +33,8 @@ def cmd_decode(a: argparse.Namespace) -> int:
         n += 1
         if a.limit and n >= a.limit:
             break
+    if n == 0 and a.names:
+        print(f"hil: note: {a.trace}: no frame of --id {', '.join(a.names)} in the trace", file=sys.stderr)
     return 0
 
 

@@ -23,7 +23,11 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
 def cmd_replay(a: argparse.Namespace) -> int:
     """Replay the trace and print how many frames were sent."""
+    from hil.errors import HilError
     from hil.traces.replay import replay
+    if a.fast and a.speed != 1.0:
+        raise HilError(f"--speed {a.speed:g} with --fast: --fast sends as fast as the bus takes them, with no "
+                       "time scale; give one of the two")
     n = replay(a.trace, a.bus, a.names, a.speed, a.fast)
     print(f"replayed {n} frames onto {a.bus}")
     return 0

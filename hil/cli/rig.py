@@ -16,7 +16,7 @@ from hil.cli.options import (
     load_single_run,
     write_report_unless,
 )
-from hil.errors import OutputError
+from hil.errors import HilError, OutputError
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
@@ -78,6 +78,12 @@ def cmd_rig(a: argparse.Namespace) -> int:
     lost frames (unless ``--allow-loss``)."""
     from hil.running.loss import loss_line
     from hil.running.multiproc import parse_bus, run_rig
+    if a.clock == "lockstep":     # the wall clock's options would be ignored: say so, as --realtime does
+        given = [f for f, v, default in (("--overrun", a.overrun, "queue"), ("--max-overruns", a.max_overruns, 100),
+                                         ("--cpus", a.cpus, None), ("--wait", a.wait, "auto")) if v != default]
+        if given:
+            raise HilError(f"{', '.join(given)}: only with --clock wall (a lockstep run has no overruns, "
+                           "pins no core and waits for each frame)")
     if a.bus is None:           # hil rig: a private hil_uds channel (no SocketCAN needed)
         a.bus = f"hil_uds:rig{os.getpid()}"
     parse_bus(a.bus)

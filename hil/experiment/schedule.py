@@ -28,6 +28,9 @@ class ScheduleEntry:
     note: str = ""
 
 
+FLOAT32_MAX = 3.4028234663852886e38
+
+
 def param_rule(name: str) -> tuple[str, Any]:
     """What a parameter's value must be: (description, predicate)."""
     if name in ("ctrl.reset", "bench.reset"):
@@ -155,4 +158,7 @@ def _params(raw: dict[str, Any], at: str) -> dict[str, float]:
         expected, ok = param_rule(pk)
         if not ok(params[pk]):
             raise ExperimentError(f"{at} param.{pk}: expected {expected}, got {pv!r}")
+        if abs(params[pk]) > FLOAT32_MAX:     # HIL_Param's Param_Value is a float32: it would saturate
+            raise ExperimentError(f"{at} param.{pk}: {pv!r} does not fit HIL_Param's float32 Param_Value "
+                                  f"(at most {FLOAT32_MAX:.6g} in magnitude)")
     return params

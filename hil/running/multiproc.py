@@ -11,6 +11,7 @@ and writes the same run directory as ``hil run`` from what the nodes left.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import signal
@@ -67,7 +68,17 @@ def check_bus_opens(spec: str, interface: str, channel: str) -> None:
     try:
         can.Bus(interface=interface, channel=channel, fd=True).shutdown()
     except Exception as exc:  # python-can and its drivers raise many types
-        raise HilError(f"--bus {spec}: cannot open: {' '.join(str(exc).split()) or type(exc).__name__}") from None
+        raise HilError(bus_open_error(spec, interface, exc)) from None
+
+
+def bus_open_error(spec: str, interface: str, exc: BaseException) -> str:
+    """The message for a bus that does not open: python-can's reason, and what to do where the
+    kernel has no SocketCAN at all (EAFNOSUPPORT: no AF_CAN sockets)."""
+    msg = f"--bus {spec}: cannot open: {' '.join(str(exc).split()) or type(exc).__name__}"
+    if interface == "socketcan" and (getattr(exc, "errno", None) == errno.EAFNOSUPPORT or "[Errno 97]" in msg):
+        msg += ("; this kernel has no SocketCAN (no CAN sockets at all): use --bus hil_uds:NAME here, or a Linux "
+                "machine with the vcan module (hil vcan up vcan0)")
+    return msg
 
 
 def _pdeathsig() -> None:   # pragma: no cover - runs in the child
@@ -171,7 +182,12 @@ def _supervise(procs: dict[str, subprocess.Popen], out: Path, limit: float, wall
         if first_exit is None and any(c not in (None, 0) for c in codes.values()):
             first_exit = time.monotonic()
             bad = [r for r, c in codes.items() if c not in (None, 0)]
-            log(f"hil rig: {', '.join(bad)} exited with {[codes[r] for r in bad]}; the others go safe")
+            cmd = "hil rig" if any("target" in r for r in codes) else "hil bench"
+            why = {3: "lost its peer", 4: "stopped", 5: "could not write its files", 1: "failed"}
+            said = ", ".join(f"{r} exited with {codes[r]} ({why.get(codes[r], 'an error')})" for r in bad)
+            alone = cmd == "hil bench" and not (out / "node-bench.started").exists()
+            hint = "; no target answered on the bus?" if alone else ""
+            log(f"{cmd}: {said}; the others go safe{hint}")
         # The others notice a lost peer within HEARTBEAT_TIMEOUT once running, within
         # START_TIMEOUT while starting: give them that long to go safe and write their files.
         grace = 2 * HEARTBEAT_TIMEOUT + 3 if (out / "node-bench.started").exists() else START_TIMEOUT + 3

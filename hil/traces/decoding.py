@@ -82,9 +82,12 @@ def wanted_ids(codec: RigCodec, only: list[str] | None, dbc: str | Path) -> set[
             wanted.add(codec.by_name[n].frame_id)
         else:
             try:
-                wanted.add(int(n, 16))
+                v = int(n, 16)
             except ValueError:
                 raise HilError(f"--id {n!r}: neither a message of {dbc} nor a hex ID") from None
+            if not 0 <= v < 1 << 29:
+                raise HilError(f"--id {n!r}: not a CAN identifier (0 to 0x1FFFFFFF)")
+            wanted.add(v)
     return wanted
 
 

@@ -31,7 +31,7 @@ def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed
     message's is not sent (a real target must not get a fragment), counted and warned about."""
     import math
 
-    from hil.running.multiproc import parse_bus
+    from hil.running.multiproc import bus_open_error, parse_bus
     interface, channel = parse_bus(bus_spec, in_process_ok=True)
     if not (speed > 0 and math.isfinite(speed)):
         raise HilError(f"--speed {speed}: expected a positive, finite time scale")
@@ -54,7 +54,7 @@ def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed
     try:
         bus = can.Bus(interface=interface, channel=channel, fd=True)
     except Exception as exc:  # python-can and its drivers raise many types
-        raise HilError(f"--bus {bus_spec}: cannot open: {' '.join(str(exc).split()) or type(exc).__name__}") from None
+        raise HilError(bus_open_error(bus_spec, interface, exc)) from None
     n = 0
     try:
         if fast:
