@@ -69,7 +69,7 @@ def test_compare_two_runs(runs, tmp_path):
     hgo, eckf = runs
     page = write_comparison([hgo.out_dir, eckf.out_dir], tmp_path / "c.html").read_text()
     assert "Metrics (steady samples)" in page and 'src="data:image/png;base64,' in page
-    assert "hgo" in page and "eckf" in page and (tmp_path / "compare.png").exists()
+    assert "hgo" in page and "eckf" in page and (tmp_path / "c.png").exists()     # named after the page
 
 
 @pytest.mark.parametrize("fmt", ["blf", "asc", "log"])

@@ -39,6 +39,6 @@ def cmd_compare(a: argparse.Namespace) -> int:
     from hil.results.report import write_comparison
     for d in a.run_dirs:
         check_run_dir(d)
-    check_out_file(a.out, "--out")
+    check_out_file(a.out, "--out", {"html": "an HTML page", "htm": "an HTML page"})
     print(f"wrote {write_comparison(a.run_dirs, a.out)}")
     return 0

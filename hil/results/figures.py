@@ -163,9 +163,9 @@ def _duties_figure(plt: Any, env: Envelope) -> Figure:
 
 
 def compare_figures(runs: Sequence[tuple[str, Mapping[str, np.ndarray], Sequence[str]]],
-                    out_dir: str | Path, bins: int = BINS) -> list[Path]:
+                    out_dir: str | Path, bins: int = BINS, file_name: str = "compare.png") -> list[Path]:
     """Several runs overlaid: speed, speed error, flux, flux error of each run's first estimator
-    (or the encoder), labelled by run."""
+    (or the encoder), labelled by run; into ``out_dir / file_name``."""
     plt = _plt()
     out = Path(out_dir)
     fig, ax = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
@@ -186,7 +186,7 @@ def compare_figures(runs: Sequence[tuple[str, Mapping[str, np.ndarray], Sequence
         a.legend(fontsize=7)
     ax[3].set_xlabel("t (s)")
     fig.tight_layout()
-    p = out / "compare.png"
+    p = out / file_name
     fig.savefig(p, dpi=110)
     plt.close(fig)
     return [p]

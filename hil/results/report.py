@@ -305,7 +305,7 @@ def write_comparison(run_dirs: Sequence[str | Path], out: str | Path) -> Path:
         slots = [k for k in m.get("estimation", {}).get("steady", {}) if k != "encoder_speed_error"]
         runs.append((d.name, sig, slots))
         cols.append((d.name, m, slots))
-    figs = compare_figures(runs, out.parent)
+    figs = compare_figures(runs, out.parent, file_name=out.with_suffix(".png").name)     # beside the page, named as it
     keys = [("real-time factor", lambda m, s: m.get("real_time_factor")),
             ("speed tracking rms (rad/s)", lambda m, s: m.get("speed_tracking", {}).get("steady", {}).get("rms")),
             ("estimator", lambda m, s: s[0] if s else "encoder"),
