@@ -331,6 +331,10 @@ def write_signals(path: Path, signals: Mapping[str, np.ndarray], fmt: str = "npz
         form.write(tmp, signals, info, path.name)
         for done, final in zip(temps, (path, *sidecars(form, path)), strict=True):
             os.replace(done, final)
+    except OSError as exc:      # named as the file asked for, not as its temporary twin
+        if exc.filename is not None and Path(exc.filename) in temps:
+            exc.filename = str(path)
+        raise
     finally:
         for done in temps:
             done.unlink(missing_ok=True)
