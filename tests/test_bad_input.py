@@ -530,3 +530,14 @@ def test_a_bus_on_a_kernel_without_socketcan_says_so():
     msg = bus_open_error("socketcan:vcan0", "socketcan", exc)
     assert msg.startswith("--bus socketcan:vcan0: cannot open: [Errno 97]") and "this kernel has no SocketCAN" in msg
     assert "no SocketCAN" not in bus_open_error("socketcan:vcan0", "socketcan", OSError(19, "No such device"))
+
+
+def test_vcan_up_on_a_kernel_without_socketcan_says_so(capsys, monkeypatch):
+    from hil.interfaces import vcan
+    monkeypatch.setattr(vcan, "status", lambda iface: {"iface": iface, "exists": False, "socketcan": False})
+    monkeypatch.setattr(vcan.shutil, "which", lambda name: None)
+    monkeypatch.setattr(vcan, "_run", lambda cmd: pytest.fail(f"ran {cmd}"))
+    if Path("/sys/module/vcan").exists():
+        pytest.skip("this kernel has the vcan module loaded")
+    rc, _out, err = cli(capsys, "vcan", "up", "vcan0")
+    assert_error(rc, err, "this kernel has no SocketCAN (no /proc/net/can) and there is no modprobe")

@@ -79,6 +79,9 @@ def up(iface: str = "vcan0") -> dict:
     if st["exists"] and st["up"] and st["fd"]:
         return st
     if not st["exists"]:
+        if not st["socketcan"] and not Path("/sys/module/vcan").exists() and shutil.which("modprobe") is None:
+            raise HilError("this kernel has no SocketCAN (no /proc/net/can) and there is no modprobe to load it: "
+                           "use --bus hil_uds:NAME instead, or ../shared/vcanvm/run-in-vcan-vm.sh")
         if not Path("/sys/module/vcan").exists():
             r = _run(["modprobe", "vcan"])
             if r.returncode != 0 and not Path("/sys/module/vcan").exists():
