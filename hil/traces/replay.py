@@ -38,18 +38,7 @@ def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed
     check_trace_path(trace)
     codec = RigCodec(dbc, protocol=False)
     wanted = wanted_ids(codec, ids, dbc) if ids else None
-    length = {c.frame_id: c.length for c in codec.by_name.values()}
-    bad: dict[str, int] = {}
-
-    def fits(m: can.Message) -> bool:
-        """A frame of a DBC message with another length is not sent (a fragment, a foreign layout)."""
-        want = length.get(m.arbitration_id)
-        if want is None or m.is_error_frame or m.is_remote_frame or len(m.data) == want:
-            return True
-        name = codec.by_id[m.arbitration_id].name
-        bad[name] = bad.get(name, 0) + 1
-        return False
-
+    fits = _Fits(codec)
     frames = (m for m in read_frames(trace) if (wanted is None or m.arbitration_id in wanted) and fits(m))
     try:
         bus = can.Bus(interface=interface, channel=channel, fd=True)
@@ -81,7 +70,25 @@ def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed
         with contextlib.suppress(NotImplementedError, can.CanError):   # not every bus has a TX buffer
             bus.flush_tx_buffer()
         bus.shutdown()
-        if bad:
-            warn_stderr(f"{trace}: did not send {sum(bad.values())} frames whose length does not fit their "
-                        f"message in {Path(dbc).name} ({', '.join(f'{k} {v}' for k, v in sorted(bad.items()))})")
+        if fits.bad:
+            warn_stderr(f"{trace}: did not send {sum(fits.bad.values())} frames whose length does not fit their "
+                        f"message in {Path(dbc).name} ({', '.join(f'{k} {v}' for k, v in sorted(fits.bad.items()))})")
     return n
+
+
+class _Fits:
+    """Whether a frame may go out: one of a DBC message with another length is not sent (a
+    fragment of a cut trace, a foreign layout) and is counted in ``bad`` (message -> frames)."""
+
+    def __init__(self, codec: RigCodec) -> None:
+        self.codec = codec
+        self.length = {c.frame_id: c.length for c in codec.by_name.values()}
+        self.bad: dict[str, int] = {}
+
+    def __call__(self, m: can.Message) -> bool:
+        want = self.length.get(m.arbitration_id)
+        if want is None or m.is_error_frame or m.is_remote_frame or len(m.data) == want:
+            return True
+        name = self.codec.by_id[m.arbitration_id].name
+        self.bad[name] = self.bad.get(name, 0) + 1
+        return False
