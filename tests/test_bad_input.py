@@ -373,7 +373,7 @@ BAD_ARGS = [
     (["rig", "{tmp}/hold.toml", "--clock", "wall"], "[xcp] hold: only in lockstep"),
     (["target", "{tmp}/hold.toml", "--bus", "hil_uds:x", "--clock", "wall"], "[xcp] hold: only in lockstep"),
     (["target", PRESET, "--bus", "hil_uds:x", "--clock", "wall", "--cpu", "-1"], "argument --cpu: CPU numbers"),
-    (["rig", PRESET, "--bus", "hil_uds:x", "--cpus", "0", "--overrun", "stop"],
+    (["rig", PRESET, "--bus", "hil_uds:x", "--cpus", "none", "--overrun", "stop"],
      "--overrun, --cpus: only with --clock wall"),
     (["replay", "{blf}", "--bus", "virtual:x", "--fast", "--speed", "2"], "--speed 2 with --fast"),
     (["decode", "{blf}", "--id", "0xFFFFFFFFFF"], "--id '0xFFFFFFFFFF': not a CAN identifier"),

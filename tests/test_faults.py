@@ -332,10 +332,12 @@ def test_sigterm_ends_a_run_with_every_frame_in_the_trace(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "hil", "run", str(ROOT / "experiments" / "eckf_sensored_step.toml"),
                           "--out", str(out), "--no-report"], stderr=subprocess.PIPE, stdout=subprocess.PIPE,
                          text=True, cwd=ROOT)
-    deadline = time.time() + 60
-    while not (out / "trace.blf").exists() and time.time() < deadline:
-        time.sleep(0.05)
-    time.sleep(1.0)
+    deadline = time.time() + 120
+    trace = out / "trace.blf"
+    # the loop is under way once the trace holds a container (the BLF header is 144 bytes): a
+    # SIGTERM before the first sample or after the last is another test's case (test_interrupts)
+    while not (trace.exists() and trace.stat().st_size > 1024) and time.time() < deadline:
+        time.sleep(0.01)
     os.kill(p.pid, signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode != 0 and "Traceback" not in err

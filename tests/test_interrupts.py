@@ -69,3 +69,36 @@ def test_a_run_stopped_before_its_first_sample_says_so(tmp_path, monkeypatch):
         run_experiment(_quiet("eckf_sensored_step", 0.05), tmp_path)
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["ended"] == "interrupted" and "before its first sample" in run["results"]
+
+
+def _signal_after_the_loop(monkeypatch, *sigs: int) -> None:
+    """Send ``sigs`` as the run winds down after its last sample (the manager's end)."""
+    from hil.running.manager import ExperimentManager
+    real = ExperimentManager.finish
+
+    def finish(self, *a, **k):
+        for s in sigs:
+            os.kill(os.getpid(), s)
+        return real(self, *a, **k)
+    monkeypatch.setattr(ExperimentManager, "finish", finish)
+
+
+def test_a_ctrl_c_right_after_the_loop_still_closes_the_trace_and_writes_the_results(tmp_path, monkeypatch):
+    from hil.traces.readers import read_frames
+    _signal_after_the_loop(monkeypatch, signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment(_quiet("eckf_sensored_step", 0.05), tmp_path)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["ended"] == "completed"
+    assert len(list(read_frames(tmp_path / "trace.blf"))) == m["nodes"]["recorder"]["frames"]
+
+
+def test_a_second_ctrl_c_after_the_loop_still_closes_the_trace(tmp_path, monkeypatch):
+    from hil.traces.readers import read_frames
+    _signal_after_the_loop(monkeypatch, signal.SIGINT, signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment(_quiet("eckf_sensored_step", 0.05), tmp_path)
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["ended"] == "completed" and run["results"].startswith("not written")
+    assert not (tmp_path / "metrics.json").exists()
+    assert len(list(read_frames(tmp_path / "trace.blf"))) > 0       # closed: readable to its end

@@ -270,8 +270,10 @@ def test_kernels_compile_in_memory_where_numba_cannot_cache(monkeypatch, capsys)
 
     monkeypatch.setattr(numba, "njit", njit)
     monkeypatch.setattr(fastpath, "_uncached", [])
-    f = fastpath.compiled(add)
-    assert f(1.0, 2.0) == 5.0 and f is fastpath.compiled(add)
+    try:
+        f = fastpath.compiled(add)
+        assert f(1.0, 2.0) == 5.0 and f is fastpath.compiled(add)
+    finally:
+        fastpath._compiled.pop(add, None)
     err = capsys.readouterr().err
     assert "numba cannot cache its compiled kernels here" in err and "NUMBA_CACHE_DIR" in err
-    fastpath._compiled.pop(add, None)

@@ -235,8 +235,9 @@ def test_channel_names_ending_in_digits_are_logged(tmp_path, monkeypatch):
     The rig is started from a directory with folders named like the rig's packages (a user's
     own ``dbc/``): the node processes must not import them."""
     cwd = tmp_path / "cwd"
-    for d in ("dbc", "experiments", "host", "hil"):
+    for d in ("dbc", "experiments", "host", "hil"):     # packages of their own, which would shadow the rig's
         (cwd / d).mkdir(parents=True)
+        (cwd / d / "__init__.py").write_text(f"raise ImportError('the working directory\\'s {d}/ was imported')\n")
     monkeypatch.chdir(cwd)
     r = run_rig(short("hgo_sensored_step", 0.05), tmp_path, f"hil_uds:t{os.getpid()}123", log=lambda *a: None)
     assert r.metrics["ended"] == "completed"

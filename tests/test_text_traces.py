@@ -34,17 +34,38 @@ def test_a_whole_text_trace_reads_without_a_warning(tmp_path, suffix):
 
 
 @pytest.mark.parametrize("suffix", [".asc", ".log"])
-def test_a_line_cut_short_is_left_out_and_said(tmp_path, suffix):
+def test_a_line_cut_short_is_said(tmp_path, suffix):
     p = tmp_path / f"t{suffix}"
     _write(p, _frames())
     text = p.read_text()
-    last = text.rstrip("\n").rsplit("\n", 2)[-3 if suffix == ".asc" else -2]    # a frame line near the end
+    last = text.rstrip("\n").rsplit("\n", 2)[-2]       # the last frame line (ASC: before End TriggerBlock)
     cut = text[: text.index(last) + len(last) // 2]
     p.write_text(cut)
     warned: list[str] = []
     frames = list(read_frames(p, warned.append))
-    assert all(len(m.data) == 12 for m in frames) and 0 < len(frames) < 20
-    assert len(warned) == 1 and "the file is truncated" in warned[0] and "has no end of line" in warned[0]
+    assert len(frames) >= 18 and all(len(m.data) == 12 for m in frames[:-1])    # the cut line's frame may be a stub
+    assert len(warned) == 1 and "may be truncated" in warned[0] and "has no end of line" in warned[0]
+
+
+@pytest.mark.parametrize("end", ["End TriggerBlock", "End Triggerblock", "  end triggerblock"])
+def test_an_asc_end_without_a_newline_or_in_another_case_is_whole(tmp_path, end):
+    p = tmp_path / "t.asc"
+    _write(p, _frames())
+    lines = p.read_text().splitlines()
+    assert lines[-1] == "End TriggerBlock"
+    p.write_text("\n".join(lines[:-1]) + "\n" + end)         # no end of line after it
+    warned: list[str] = []
+    assert len(list(read_frames(p, warned.append))) == 20 and warned == []
+
+
+def test_a_complete_last_candump_frame_without_a_newline_is_kept(tmp_path):
+    p = tmp_path / "t.log"
+    _write(p, _frames())
+    p.write_text(p.read_text().rstrip("\n"))
+    warned: list[str] = []
+    frames = list(read_frames(p, warned.append))
+    assert len(frames) == 20 and len(frames[-1].data) == 12
+    assert len(warned) == 1 and "may be truncated" in warned[0]
 
 
 def test_an_asc_without_its_end_is_said_to_be_truncated(tmp_path):
@@ -58,8 +79,12 @@ def test_an_asc_without_its_end_is_said_to_be_truncated(tmp_path):
 
 
 def test_replay_does_not_send_a_fragment(tmp_path, capsys):
+    """A 4-byte TGT_Pwm is a fragment, and so is a 16-byte one (12 is a CAN FD size: no padding);
+    a 2-byte XCP command fits (XCP packets are 1 to 64 bytes), as the decoder judges."""
     frames = _frames(6)
     frames[3] = can.Message(timestamp=3e-4, arbitration_id=PWM, is_fd=True, data=bytes(4))   # 4 of 12 bytes
+    frames.append(can.Message(timestamp=6e-4, arbitration_id=0x720, is_fd=False, data=b"\xff\x00"))  # CONNECT
+    frames.append(can.Message(timestamp=7e-4, arbitration_id=PWM, is_fd=True, data=bytes(range(12)) + bytes(4)))
     p = tmp_path / "t.asc"
     _write(p, frames)
     with can.Bus(interface="virtual", channel="replay-frag", receive_own_messages=False) as rx:
@@ -67,6 +92,6 @@ def test_replay_does_not_send_a_fragment(tmp_path, capsys):
         got = []
         while (m := rx.recv(0.5)) is not None:
             got.append(m)
-    assert n == 5 and len(got) == 5 and all(len(m.data) == 12 for m in got)
-    assert "did not send 1 frames whose length does not fit their message in rig.dbc (TGT_Pwm 1)" in \
+    assert n == 6 and [len(m.data) for m in got] == [12] * 5 + [2]
+    assert "did not send 2 frames whose length does not fit their message in rig.dbc (TGT_Pwm 2)" in \
         capsys.readouterr().err

@@ -32,6 +32,7 @@ from hil.results.figure_worker import FigureWorker, FigureWorkerError
 from hil.results.figures import RUN_FIGURES
 from hil.results.signals import SignalTable, write_signals
 from hil.running.plan import RunPlan
+from hil.traces.recorder import signals_held
 
 if TYPE_CHECKING:
     from firmware_model.task_timing import TimingHistogram
@@ -269,16 +270,22 @@ def write_run_json(out: Path, run: dict[str, Any]) -> None:
     path = out / "run.json"
     text = (json.dumps(run, indent=2, default=str) + "\n").encode()
     try:
-        if path.is_file() and path.stat().st_size >= len(text):
-            with open(path, "r+b") as f:
-                f.write(text)
-                f.truncate()
-        else:                   # longer than the reserve: whole or not at all
-            tmp = path.with_name("run.json.tmp")
-            tmp.write_bytes(text)
-            tmp.replace(path)
+        with signals_held():        # a Ctrl-C never leaves it half written
+            _write_over(path, text)
     except OSError as exc:
         raise OutputError(f"{path}: {exc.strerror or exc} (the run ended {run.get('ended')})") from None
+
+
+def _write_over(path: Path, text: bytes) -> None:
+    """``text`` into the space already held where it fits, else whole or not at all."""
+    if path.is_file() and path.stat().st_size >= len(text):
+        with open(path, "r+b") as f:
+            f.write(text)
+            f.truncate()
+    else:                   # longer than the reserve: whole or not at all
+        tmp = path.with_name("run.json.tmp")
+        tmp.write_bytes(text)
+        tmp.replace(path)
 
 
 def mark_run_json(out: Path, ended: str, note: str) -> None:
@@ -298,13 +305,18 @@ def mark_run_json(out: Path, ended: str, note: str) -> None:
         write_run_json(out, run)
 
 
+_HOLDING: list[bool] = []     # results_held is active (it nests: the inner one does nothing)
+
+
 @contextlib.contextmanager
 def results_held(out: Path, ended: str) -> Iterator[None]:
-    """The results of a run whose samples have ended (``ended``): a first Ctrl-C or SIGTERM waits
-    until they are written (it is said on stderr) and is raised again after them, so that the run
-    stops with its metrics, signals and run.json; a second one abandons them, and run.json says so
-    (``results``). Only in the main thread (a sweep's workers keep their own handling)."""
-    if threading.current_thread() is not threading.main_thread():
+    """The end of a run whose samples have ended (``ended``): closing its trace and writing its
+    results. A first Ctrl-C or SIGTERM meanwhile waits until they are done (it is said on stderr)
+    and is delivered again after them, to the handler that was in place, so that the run stops
+    with its trace closed and its metrics, signals and run.json written; a second one abandons
+    the results, and run.json says so (``results``). A signal set to be ignored stays ignored.
+    Only in the main thread (a sweep's Dask workers keep their own handling)."""
+    if _HOLDING or threading.current_thread() is not threading.main_thread():
         yield
         return
     caught: list[int] = []
@@ -313,20 +325,23 @@ def results_held(out: Path, ended: str) -> Iterator[None]:
         if caught:
             raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt
         caught.append(signum)
-        print("hil: writing the run's results (signals, metrics, figures) first; Ctrl-C again to leave "
-              "them unwritten", file=sys.stderr, flush=True)
+        print("hil: closing the trace and writing the run's results (signals, metrics, figures) first; "
+              "Ctrl-C again to leave the results unwritten", file=sys.stderr, flush=True)
 
-    old = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)
+           if signal.getsignal(s) not in (signal.SIG_IGN, None)}
+    _HOLDING.append(True)
     try:
         yield
     except KeyboardInterrupt:
-        mark_run_json(out, ended, "not written: interrupted while they were written (the trace is complete)")
+        mark_run_json(out, ended, "not written: interrupted while they were written (the trace is closed)")
         raise
     finally:
+        _HOLDING.pop()
         for s, h in old.items():
             signal.signal(s, h)
-    if caught:
-        raise Terminated() if caught[0] == signal.SIGTERM else KeyboardInterrupt
+        for s in dict.fromkeys(caught):     # after the results, or beside an error raised in them
+            signal.raise_signal(s)
 
 
 #: What a run (single or sweep) writes at the top of its directory, besides trace.*, signals.* and

@@ -21,6 +21,7 @@ the measured task time (``Tel_Turnaround``, ``Tel_Overruns``), zero when
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
 import time
@@ -35,9 +36,10 @@ from hil.errors import HilError, OutputError, Terminated, on_sigterm
 from hil.experiment import Experiment
 from hil.interfaces.virtual import WIRES
 from hil.interfaces.wire import Wires
+from hil.results import rundir
 from hil.results.bustiming import bus_timing
 from hil.results.figure_worker import FigureWorker, worker_for
-from hil.results.rundir import RunRecord, RunResult, clear_outputs, mark_run_json, reserve_run_json, write_results
+from hil.results.rundir import RunRecord, RunResult, clear_outputs, reserve_run_json, write_results
 from hil.results.signals import check_format
 from hil.running import nodes
 from hil.running.fault_report import fault_report
@@ -117,8 +119,8 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         except BaseException as exc:    # stopped before its first sample: run.json says so, not "running"
             ended = ("terminated" if isinstance(exc, Terminated) else "interrupted"
                      if isinstance(exc, KeyboardInterrupt) else "failed")
-            mark_run_json(out, ended, f"not written: the run stopped before its first sample ({type(exc).__name__}"
-                                      + (f": {exc})" if str(exc) else ")"))
+            why = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            rundir.mark_run_json(out, ended, f"not written: the run stopped before its first sample ({why})")
             raise
         r.build_s = time.perf_counter() - t0
         return r.run(signals_format, figures, progress, dbc_path, drawer)
@@ -205,7 +207,6 @@ class _InProcessRun:
         wall0, cpu0, started = time.perf_counter(), time.process_time(), time.time()
         main = threading.current_thread() is threading.main_thread()
         old_term = signal.signal(signal.SIGTERM, on_sigterm) if main else None
-        wires = self.wires
         try:
             self._samples(loop, bar)
         except Terminated:
@@ -221,36 +222,55 @@ class _InProcessRun:
         finally:
             if main:
                 signal.signal(signal.SIGTERM, old_term)
-            try:
-                self.manager.finish(loop.k, aborted=ended != "completed")
-                if wires is not None:       # what is still on the wires reaches the trace
-                    loop.drain(wires)
-            except Exception:  # the manager itself may be what crashed
-                pass
-            if xs is not None:              # the master's session to its end, the port closed
-                try:
-                    wait = plan.xcp.hold_timeout if ended == "completed" else 1.0
-                    self.not_run_s += xs.finish(loop.k * plan.T_s, wait)
-                except Exception:
-                    pass
-            try:
-                self._close()
-            except OutputError as exc:      # the last batch or the trace's end could not be written
-                if ended == "completed":
-                    ended = "write_error"
-                error = error or str(exc)
-            bar.close()
-        wall, cpu = time.perf_counter() - wall0 - self.not_run_s, time.process_time() - cpu0
-        t_end = time.perf_counter()
-        rec = self._record(loop.k, ended, error, wall, cpu, started)
-        rec.extra["process"] = {"build_s": self.build_s, "loop_s": wall,
-                                "record_s": time.perf_counter() - t_end}
-        res = write_results(self.out, plan, rec, self.codec, self.trace, self.trace_format, signals_format,
-                            figures, dbc_path, drawer)
+        # From the loop's end to the results' end a first Ctrl-C or SIGTERM waits (results_held);
+        # a second one cuts the XCP session's wait short but still closes the trace.
+        with rundir.results_held(self.out, ended):
+            ended, error = self._wind_down(loop, ended, error, bar)
+            wall, cpu = time.perf_counter() - wall0 - self.not_run_s, time.process_time() - cpu0
+            t_end = time.perf_counter()
+            rec = self._record(loop.k, ended, error, wall, cpu, started)
+            rec.extra["process"] = {"build_s": self.build_s, "loop_s": wall,
+                                    "record_s": time.perf_counter() - t_end}
+            res = write_results(self.out, plan, rec, self.codec, self.trace, self.trace_format, signals_format,
+                                figures, dbc_path, drawer)
         _raise_for(ended, error, plan.name, loop.k, self.out)
         if xs is not None and xs.error is not None:
             raise xs.error
         return res
+
+    def _wind_down(self, loop: Lockstep, ended: str, error: str | None, bar: Progress) -> tuple[str, str | None]:
+        """After the samples: the manager's end, the frames still on the wires, the XCP session's
+        end, the trace closed. A Ctrl-C here (the second: results_held took the first) skips what
+        is left of the waits but not the trace's closing; it is raised again once that is done."""
+        plan, xs, stop = self.plan, self.xcp, None
+        try:
+            self.manager.finish(loop.k, aborted=ended != "completed")
+            if self.wires is not None:       # what is still on the wires reaches the trace
+                loop.drain(self.wires)
+        except KeyboardInterrupt as exc:
+            stop = exc
+        except Exception:  # the manager itself may be what crashed
+            pass
+        if xs is not None:              # the master's session to its end, the port closed
+            try:
+                wait = 0.0 if stop is not None else plan.xcp.hold_timeout if ended == "completed" else 1.0
+                self.not_run_s += xs.finish(loop.k * plan.T_s, wait)
+            except KeyboardInterrupt as exc:    # the wait cut short: the port and its bus closed all the same
+                stop = stop or exc
+                with contextlib.suppress(Exception):
+                    xs.finish(loop.k * plan.T_s, 0.0)
+            except Exception:
+                pass
+        try:
+            self._close()
+        except OutputError as exc:      # the last batch or the trace's end could not be written
+            if ended == "completed":
+                ended = "write_error"
+            error = error or str(exc)
+        bar.close()
+        if stop is not None:
+            raise stop
+        return ended, error
 
     def _samples(self, loop: Lockstep, bar: Progress) -> None:
         """The XCP hold (``[xcp] hold`` with a session), then the samples. ``not_run_s``: the wall

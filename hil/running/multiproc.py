@@ -26,7 +26,7 @@ from dbc.codec import RigCodec
 from hil.errors import HilError, Terminated
 from hil.experiment import Experiment
 from hil.results.figure_worker import FigureWorker, worker_for
-from hil.results.rundir import RunRecord, RunResult, clear_outputs, reserve_run_json, write_results
+from hil.results.rundir import RunRecord, RunResult, clear_outputs, mark_run_json, reserve_run_json, write_results
 from hil.running.handoff import ROLES, read_results, read_sent
 from hil.running.loss import frame_accounting
 from hil.running.node import HEARTBEAT_TIMEOUT, RX_BUFFER, START_TIMEOUT
@@ -149,7 +149,7 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
                            SUPERVISE_WALL if clock == "wall" else 0.02)
     except KeyboardInterrupt as exc:        # Ctrl-C, or SIGTERM (hil.errors.Terminated)
         ended = "terminated" if isinstance(exc, Terminated) else "interrupted"
-        _stop(procs, out)
+        _stop(procs, out, ended)
     finally:
         _terminate(procs)
     wall = time.perf_counter() - wall0
@@ -199,9 +199,18 @@ def _supervise(procs: dict[str, subprocess.Popen], out: Path, limit: float, wall
     return ended
 
 
-def _stop(procs: dict[str, subprocess.Popen], out: Path) -> None:
+def _stop(procs: dict[str, subprocess.Popen], out: Path, ended: str) -> None:
     """Ctrl-C: SIGTERM to the nodes (they go safe and write their results), up to 10 s for them,
-    and as long as the bench's process writes the trace after its loop (up to 10 minutes)."""
+    and as long as the bench's process writes the trace after its loop (up to 10 minutes). A
+    second Ctrl-C meanwhile leaves no results, and run.json says so."""
+    try:
+        _stop_nodes(procs, out)
+    except KeyboardInterrupt:
+        mark_run_json(out, ended, "not written: interrupted again while the nodes stopped")
+        raise
+
+
+def _stop_nodes(procs: dict[str, subprocess.Popen], out: Path) -> None:
     for p in procs.values():
         if p.poll() is None:
             p.send_signal(signal.SIGTERM)

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hil.errors import ExperimentError, HilError, OutputError
+from hil.errors import ExperimentError, HilError, OutputError, Terminated
 from hil.experiment import Experiment
 from hil.experiment.sweeps import runs as sweep_runs
 from hil.results.rundir import clear_outputs, reserve_run_json, versions, write_run_json
@@ -103,8 +103,8 @@ def run_sweep(exp: Experiment, out_dir: str | Path, *, figures: bool = False, lo
     ended = "completed"
     try:
         executor.map(pending_labels, out, on_result, fn=run_variant)
-    except KeyboardInterrupt:
-        ended = "interrupted"
+    except KeyboardInterrupt as exc:        # Ctrl-C, or SIGTERM (hil.errors.Terminated)
+        ended = "terminated" if isinstance(exc, Terminated) else "interrupted"
         raise
     except BaseException:
         ended = "stopped"

@@ -32,7 +32,7 @@ Rows = dict[int, list[tuple[float, ...]]]
 Tables = dict[str, tuple[tuple[str, ...], np.ndarray]]
 
 
-def _fits(codec: MessageCodec, n: int) -> bool:
+def payload_fits(codec: MessageCodec, n: int) -> bool:
     """Does a payload of n bytes fit the message (its length, or its CAN FD padded size)? XCP's
     packets are 1 to 64 bytes (its DBC messages hold the packet identifier only)."""
     if n == codec.length or (codec.name.startswith("XCP_") and 1 <= n <= 64):
@@ -121,7 +121,7 @@ def iter_decoded(path: str | Path, dbc: str | Path = DBC_PATH, only: list[str] |
                 counts.unknown[msg.arbitration_id] += 1
                 yield msg.timestamp, msg.arbitration_id, None, None
             continue
-        if not _fits(c, len(msg.data)):
+        if not payload_fits(c, len(msg.data)):
             counts.bad[c.name] += 1
             yield msg.timestamp, msg.arbitration_id, c.name, {
                 "error": f"{len(msg.data)} bytes, {c.name} has {c.length}"}
@@ -183,7 +183,7 @@ def _decode_rows(path: Path, codec: RigCodec, dbc: str | Path, warn: Warn) -> tu
             else:
                 counts.unknown[msg.arbitration_id] += 1
             continue
-        if not _fits(c, len(msg.data)):
+        if not payload_fits(c, len(msg.data)):
             counts.bad[c.name] += 1
             continue
         try:

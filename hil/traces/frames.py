@@ -172,9 +172,10 @@ def _blf_reason(exc: BaseException) -> str:
 # -- ASC and candump .log: line by line, malformed lines skipped -------------------------------------
 class _Lines:
     """A text file's lines for python-can's text readers, counted (1-based) for the errors. A last
-    line without its end of line is a line cut short (a copy or a write broken off): it is not
-    handed on (its frame would be a fragment) but recorded in ``cut``; ``ended`` says whether the
-    ASC trace's ``End TriggerBlock`` line was seen."""
+    line without its end of line may be a line cut short (a copy or a write broken off): it is
+    handed on (a complete frame is not lost; a fragment is caught by the length checks of the
+    decoder and the replay) and recorded in ``cut``, unless it is the ASC's ``End TriggerBlock``;
+    ``ended`` says whether that line was seen (any case, any indentation)."""
 
     def __init__(self, f: TextIO) -> None:
         self.f = f
@@ -189,12 +190,11 @@ class _Lines:
     def __next__(self) -> str:
         line = next(self.f)
         self.lineno += 1
-        if not line.endswith("\n") and line.strip():
-            self.cut = (self.lineno, line)
-            raise StopIteration
         self.line = line
-        if line.startswith("End TriggerBlock"):
+        if line.lstrip().lower().startswith("end triggerblock"):
             self.ended = True
+        elif not line.endswith(("\n", "\r")) and line.strip():
+            self.cut = (self.lineno, line)
         return line
 
     def close(self) -> None:
@@ -266,8 +266,8 @@ def _text_end(lines: _Lines, st: _Read, missing_end: str | None) -> None:
     left out) or, for ASC, if it has no ``End TriggerBlock``."""
     if lines.cut is not None:
         lineno, line = lines.cut
-        st.truncated = (f"the file is truncated (its last line, line {lineno} {_clip(line)!r}, has no end of "
-                        f"line; left out)")
+        st.truncated = (f"the file may be truncated (its last line, line {lineno} {_clip(line)!r}, has no end of "
+                        f"line: its frame may be cut short)")
     elif missing_end:
         st.truncated = f"the file may be truncated ({missing_end})"
 

@@ -19,6 +19,7 @@ import can
 from dbc import DBC_PATH
 from dbc.codec import RigCodec
 from hil.errors import HilError
+from hil.traces.decoding import payload_fits
 from hil.traces.readers import check_trace_path, read_frames, wanted_ids, warn_stderr
 
 
@@ -77,18 +78,17 @@ def replay(trace: str | Path, bus_spec: str, ids: list[str] | None = None, speed
 
 
 class _Fits:
-    """Whether a frame may go out: one of a DBC message with another length is not sent (a
-    fragment of a cut trace, a foreign layout) and is counted in ``bad`` (message -> frames)."""
+    """Whether a frame may go out: one of a DBC message whose payload does not fit it (as the
+    decoder judges: the message's length or its CAN FD padded size; XCP's 1 to 64 bytes) is not
+    sent (a fragment of a cut trace, a foreign layout) and is counted in ``bad`` (message -> frames)."""
 
     def __init__(self, codec: RigCodec) -> None:
         self.codec = codec
-        self.length = {c.frame_id: c.length for c in codec.by_name.values()}
         self.bad: dict[str, int] = {}
 
     def __call__(self, m: can.Message) -> bool:
-        want = self.length.get(m.arbitration_id)
-        if want is None or m.is_error_frame or m.is_remote_frame or len(m.data) == want:
+        c = self.codec.by_id.get(m.arbitration_id)
+        if c is None or m.is_error_frame or m.is_remote_frame or payload_fits(c, len(m.data)):
             return True
-        name = self.codec.by_id[m.arbitration_id].name
-        self.bad[name] = self.bad.get(name, 0) + 1
+        self.bad[c.name] = self.bad.get(c.name, 0) + 1
         return False
