@@ -30,6 +30,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from hil.running.children import child_env
+
 REPLY_TIMEOUT_S = 300.0     # drawing a long run's figures: minutes would mean a hung worker
 MAX_SAMPLES = 2_000_000     # longer runs draw in their own process, a block at a time (the worker reads
                             # whole columns: 16 MB each at this length)
@@ -61,7 +63,7 @@ class FigureWorker:
         try:
             self.proc: subprocess.Popen | None = subprocess.Popen(
                 [sys.executable, "-P", "-c", _BOOT], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE, text=True, env={**os.environ, **_ONE_THREAD}, start_new_session=_POSIX)
+                stderr=subprocess.PIPE, text=True, env=child_env(_ONE_THREAD), start_new_session=_POSIX)
         except OSError:
             self.proc = None
         self.asked = False

@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -27,6 +26,7 @@ from hil.errors import HilError, Terminated
 from hil.experiment import Experiment
 from hil.results.figure_worker import FigureWorker, worker_for
 from hil.results.rundir import RunRecord, RunResult, clear_outputs, mark_run_json, reserve_run_json, write_results
+from hil.running.children import child_env
 from hil.running.handoff import ROLES, read_results, read_sent
 from hil.running.loss import frame_accounting
 from hil.running.node import HEARTBEAT_TIMEOUT, RX_BUFFER, START_TIMEOUT
@@ -220,22 +220,6 @@ def _stop_nodes(procs: dict[str, subprocess.Popen], out: Path) -> None:
         time.sleep(0.1)
 
 
-def node_env() -> dict[str, str]:
-    """The environment of a node process. It runs with ``-P``: the working directory is not put
-    first on its ``sys.path``, where a user's own ``dbc/`` or ``experiments/`` folder would stand in
-    for the rig's packages; so the directory this process imported the rig from goes on
-    ``PYTHONPATH``, unless it is an installed copy's (the child finds that one itself)."""
-    import site
-
-    import hil
-    root = Path(hil.__file__).resolve().parents[1]
-    env = dict(os.environ)
-    installed = {Path(p).resolve() for p in [*site.getsitepackages(), site.getusersitepackages()]}
-    if root not in installed:
-        env["PYTHONPATH"] = os.pathsep.join([str(root), *filter(None, [env.get("PYTHONPATH")])])
-    return env
-
-
 def _writing(out: Path) -> bool:
     """Whether the bench's process is writing the trace after its loop (hil.running.node_bench_logger)."""
     from hil.running.node_bench_logger import WRITING
@@ -248,7 +232,7 @@ def _spawn(procs: dict[str, subprocess.Popen], procs_roles: dict[str, tuple[str,
     for proc in procs_roles:
         own = [*args, *(["--cpu", str(cpu_of[proc])] if cpu_of.get(proc) is not None else []),
                *(["--fifo"] if realtime else []), *(["--poll"] if poll_of.get(proc) else [])]
-        procs[proc] = subprocess.Popen([sys.executable, "-P", "-m", "hil.running.node", proc, *own], env=node_env(),
+        procs[proc] = subprocess.Popen([sys.executable, "-P", "-m", "hil.running.node", proc, *own], env=child_env(),
                                        preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None)
         time.sleep(0.05)
     (out / "node-pids.json").write_text(json.dumps(
