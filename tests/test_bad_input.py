@@ -378,6 +378,7 @@ BAD_ARGS = [
     (["replay", "{blf}", "--bus", "virtual:x", "--fast", "--speed", "2"], "--speed 2 with --fast"),
     (["decode", "{blf}", "--id", "0xFFFFFFFFFF"], "--id '0xFFFFFFFFFF': not a CAN identifier"),
     (["run", "{tmp}/bigparam.toml"], "does not fit HIL_Param's float32 Param_Value"),
+    (["run", "{tmp}/novariants.toml"], "[sweep] variants: empty; give at least one variant"),
     (["target", PRESET, "--bus", "hil_uds:x", "--out", ""], "argument --out: expected a directory, got an empty"),
     (["run", PRESET, "--out", ""], "argument --out: expected a directory, got an empty path"),
     (["run", "{tmp}/dotdot.toml"], "experiment name '..' cannot be a directory under runs/"),
@@ -399,6 +400,7 @@ def test_bad_arguments(runs, tmp_path, capsys, args, fragment):
     head = 'board = "DS1103"\nmotor = "alonge2014"\nduration = 0.01\n'
     (tmp_path / "bigparam.toml").write_text('name = "p"\n' + head + '[[schedule]]\nt = 0.0\n'
                                             'param = { "fault.ia_offset" = 1e39 }\n')
+    (tmp_path / "novariants.toml").write_text('name = "v"\n' + head + "[sweep]\nvariants = []\n")
     for stem, name in (("dotdot", ".."), ("slash", "/tmp/x")):
         (tmp_path / f"{stem}.toml").write_text(f'name = "{name}"\nboard = "DS1103"\nmotor = "alonge2014"\n'
                                                'duration = 0.01\n')

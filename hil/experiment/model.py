@@ -87,6 +87,13 @@ class Experiment:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ExperimentError(f"{path}: not valid TOML: {exc}") from None
+        sweep = data.get("sweep")
+        if isinstance(sweep, dict) and any(sweep.get(k) in ([], {}) for k in ("variants", "grid")):
+            # written but empty (the resolved default is empty too, so only the file can tell):
+            # a sweep that would quietly be one plain run
+            empty = [k for k in ("variants", "grid") if sweep.get(k) in ([], {})]
+            raise ExperimentError(f"{path}: [sweep] {', '.join(empty)}: empty; give at least one variant or grid "
+                                  f"value, or leave the key out")
         return cls.from_dict(data, source=str(path))
 
     @classmethod
