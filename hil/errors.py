@@ -24,3 +24,8 @@ class Terminated(KeyboardInterrupt):
 def on_sigterm(signum: int, frame: object) -> None:
     """The SIGTERM handler: raise :class:`Terminated` in the main thread."""
     raise Terminated()
+
+
+def interruption(exc: KeyboardInterrupt) -> str:
+    """How a run stopped by ``exc`` ended: ``terminated`` (SIGTERM) or ``interrupted`` (Ctrl-C)."""
+    return "terminated" if isinstance(exc, Terminated) else "interrupted"

@@ -22,15 +22,20 @@ def _quiet(name: str, duration: float) -> Experiment:
     return Experiment.from_dict(d)
 
 
-def _signal_in_metrics(monkeypatch, *sigs: int) -> None:
-    """Send ``sigs`` to this process while the run computes its metrics (the results phase)."""
-    real = rundir.metrics.summary
+def _signal_on_call(monkeypatch, owner: object, name: str, *sigs: int) -> None:
+    """Send ``sigs`` to this process when ``owner.name`` is called (then call it)."""
+    real = getattr(owner, name)
 
-    def summary(*a, **k):
+    def call(*a, **k):
         for s in sigs:
             os.kill(os.getpid(), s)
         return real(*a, **k)
-    monkeypatch.setattr(rundir.metrics, "summary", summary)
+    monkeypatch.setattr(owner, name, call)
+
+
+def _signal_in_metrics(monkeypatch, *sigs: int) -> None:
+    """Send ``sigs`` while the run computes its metrics (the results phase)."""
+    _signal_on_call(monkeypatch, rundir.metrics, "summary", *sigs)
 
 
 @pytest.mark.parametrize("sig, exc", [(signal.SIGINT, KeyboardInterrupt), (signal.SIGTERM, Terminated)])
@@ -74,13 +79,7 @@ def test_a_run_stopped_before_its_first_sample_says_so(tmp_path, monkeypatch):
 def _signal_after_the_loop(monkeypatch, *sigs: int) -> None:
     """Send ``sigs`` as the run winds down after its last sample (the manager's end)."""
     from hil.running.manager import ExperimentManager
-    real = ExperimentManager.finish
-
-    def finish(self, *a, **k):
-        for s in sigs:
-            os.kill(os.getpid(), s)
-        return real(self, *a, **k)
-    monkeypatch.setattr(ExperimentManager, "finish", finish)
+    _signal_on_call(monkeypatch, ExperimentManager, "finish", *sigs)
 
 
 def test_a_ctrl_c_right_after_the_loop_still_closes_the_trace_and_writes_the_results(tmp_path, monkeypatch):

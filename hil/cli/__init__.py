@@ -26,7 +26,7 @@ import threading
 
 from dbc.codec import DbcError
 from hil.cli import a2l, budget, decode, list_, plot, replay, report, rig, run, target, vcan
-from hil.errors import HilError, Terminated, on_sigterm
+from hil.errors import HilError, Terminated, interruption, on_sigterm
 
 
 class _Parser(argparse.ArgumentParser):
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hil: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:        # Ctrl-C (130), or SIGTERM (Terminated: 143)
-        what = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        what = interruption(exc)
         if a.cmd in ("run", "rig", "bench"):
             print(f"hil: {what}; the trace and run.json hold every frame sent so far", file=sys.stderr)
         else:

@@ -51,6 +51,24 @@ def _pos_float(s: str) -> float:
     return v
 
 
+def cpus_arg(spec: str) -> tuple[int, ...] | None:
+    """``--cpus``: auto, none or a list of CPUs this process may run on
+    (:func:`hil.running.realtime.parse_cpus`)."""
+    from hil.running.realtime import parse_cpus
+    try:
+        return parse_cpus(spec)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix(f"--cpus {spec!r}: ")) from None
+
+
+def cpu_arg(spec: str) -> int:
+    """``--cpu``: one CPU this process may run on, checked as ``--cpus`` checks its list."""
+    cpus = cpus_arg(spec)
+    if cpus is None or len(cpus) != 1:
+        raise argparse.ArgumentTypeError(f"expected one CPU number, got {spec!r}")
+    return cpus[0]
+
+
 def dir_arg(s: str) -> Path:
     """A directory argument: not empty (``--out ''`` would be the working directory)."""
     if not s.strip():

@@ -13,6 +13,7 @@ from hil.cli.options import (
     _socket_bytes,
     add_run_options,
     check_run_args,
+    cpus_arg,
     load_single_run,
     write_report_unless,
 )
@@ -45,7 +46,7 @@ def _add(sub: Any, name: str, help_: str, roles: tuple[str, ...]) -> argparse.Ar
                    help="wall clock: late samples run back to back (queue), realign and count (count), "
                         "or stop after --max-overruns (stop)")
     g.add_argument("--max-overruns", type=_nonneg_int, default=100)
-    g.add_argument("--cpus", type=_cpus, default=None, metavar="auto|none|LIST",
+    g.add_argument("--cpus", type=cpus_arg, default=None, metavar="auto|none|LIST",
                    help="wall clock: the cores of the node processes, in order bench (with the schedule and "
                         "the logger), then target (default auto: one allowed core each where there are enough)")
     g.add_argument("--wait", choices=["auto", "poll", "sleep"], default="auto",
@@ -63,14 +64,6 @@ def _add(sub: Any, name: str, help_: str, roles: tuple[str, ...]) -> argparse.Ar
                     "--no-report")
     g.set_defaults(func=cmd_rig)
     return g
-
-
-def _cpus(spec: str) -> tuple[int, ...] | None:
-    from hil.running.realtime import parse_cpus
-    try:
-        return parse_cpus(spec)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc).removeprefix(f"--cpus {spec!r}: ")) from None
 
 
 def cmd_rig(a: argparse.Namespace) -> int:

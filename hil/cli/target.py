@@ -9,20 +9,8 @@ import signal
 import sys
 from typing import Any
 
-from hil.cli.options import add_run_options, check_out_dir, default_out, dir_arg, load_single_run
+from hil.cli.options import add_run_options, check_out_dir, cpu_arg, default_out, dir_arg, load_single_run
 from hil.errors import HilError
-
-
-def _cpu(spec: str) -> int:
-    """One CPU this process may run on (as ``hil rig --cpus`` checks its list)."""
-    from hil.running.realtime import parse_cpus
-    try:
-        cpus = parse_cpus(spec)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc).removeprefix(f"--cpus {spec!r}: ")) from None
-    if cpus is None or len(cpus) != 1:
-        raise argparse.ArgumentTypeError(f"expected one CPU number, got {spec!r}")
-    return cpus[0]
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
@@ -35,7 +23,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     g.add_argument("--clock", choices=["lockstep", "wall"], default="lockstep",
                    help="the bench's clock: lockstep (it waits for the duties) or wall; sets the target's "
                         "timeouts (docs/protocol.md)")
-    g.add_argument("--cpu", type=_cpu, default=None, help="wall clock: pin the target to this CPU")
+    g.add_argument("--cpu", type=cpu_arg, default=None, help="wall clock: pin the target to this CPU")
     g.add_argument("--realtime", action="store_true", help="wall clock: SCHED_FIFO (the run says if refused)")
     g.add_argument("--poll", action="store_true",
                    help="wall clock: poll the socket instead of sleeping in it (give it a core of its own)")

@@ -32,7 +32,7 @@ import can
 
 from dbc import DBC_PATH
 from dbc.codec import RigCodec
-from hil.errors import HilError, OutputError, Terminated, on_sigterm
+from hil.errors import HilError, OutputError, Terminated, interruption, on_sigterm
 from hil.experiment import Experiment
 from hil.interfaces.virtual import WIRES
 from hil.interfaces.wire import Wires
@@ -117,8 +117,7 @@ def run_experiment(exp: Experiment, out_dir: str | Path, *, trace_format: str = 
         try:
             r = _InProcessRun(plan, codec, out, interface, trace_format, xcp_client)
         except BaseException as exc:    # stopped before its first sample: run.json says so, not "running"
-            ended = ("terminated" if isinstance(exc, Terminated) else "interrupted"
-                     if isinstance(exc, KeyboardInterrupt) else "failed")
+            ended = interruption(exc) if isinstance(exc, KeyboardInterrupt) else "failed"
             why = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
             rundir.mark_run_json(out, ended, f"not written: the run stopped before its first sample ({why})")
             raise

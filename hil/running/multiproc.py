@@ -22,7 +22,7 @@ from pathlib import Path
 import can
 
 from dbc.codec import RigCodec
-from hil.errors import HilError, Terminated
+from hil.errors import HilError, Terminated, interruption
 from hil.experiment import Experiment
 from hil.results.figure_worker import FigureWorker, worker_for
 from hil.results.rundir import RunRecord, RunResult, clear_outputs, mark_run_json, reserve_run_json, write_results
@@ -148,7 +148,7 @@ def run_rig(exp: Experiment, out_dir: str | Path, bus: str, *, clock: str = "loc
         ended = _supervise(procs, out, START_TIMEOUT + exp.duration * 1000 + 60, wall0, log,
                            SUPERVISE_WALL if clock == "wall" else 0.02)
     except KeyboardInterrupt as exc:        # Ctrl-C, or SIGTERM (hil.errors.Terminated)
-        ended = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        ended = interruption(exc)
         _stop(procs, out, ended)
     finally:
         _terminate(procs)

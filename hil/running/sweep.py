@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hil.errors import ExperimentError, HilError, OutputError, Terminated
+from hil.errors import ExperimentError, HilError, OutputError, interruption
 from hil.experiment import Experiment
 from hil.experiment.sweeps import runs as sweep_runs
 from hil.results.rundir import clear_outputs, reserve_run_json, versions, write_run_json
@@ -104,7 +104,7 @@ def run_sweep(exp: Experiment, out_dir: str | Path, *, figures: bool = False, lo
     try:
         executor.map(pending_labels, out, on_result, fn=run_variant)
     except KeyboardInterrupt as exc:        # Ctrl-C, or SIGTERM (hil.errors.Terminated)
-        ended = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        ended = interruption(exc)
         raise
     except BaseException:
         ended = "stopped"
