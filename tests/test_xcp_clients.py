@@ -230,6 +230,9 @@ def run_example_session(exp_text: str, tmp_path: Path, bus: str, clock: str, env
     pytest.importorskip("pya2l")
     exp_path = tmp_path / "hgo_xcp.toml"
     exp_path.write_text(exp_text)
+    # The session waits up to 240 s for its first CONNECT (the example's default is 60 s): a fresh
+    # clone's first rig compiles numba's kernels in each node process, with CI's other suite
+    # beside it, and on 3.13 in CI no slave answered within 60 s (the rig had not started).
     a2l = tmp_path / "target.a2l"
     subprocess.run([sys.executable, "-m", "hil", "a2l", str(exp_path), "-o", str(a2l)], check=True)
     if split:       # hil target and hil bench, two commands
@@ -246,7 +249,7 @@ def run_example_session(exp_text: str, tmp_path: Path, bus: str, clock: str, env
     try:
         ses = subprocess.run([sys.executable, str(EXAMPLE / "hgo_theta_session.py"), "--a2l", str(a2l),
                               "--theta", "5000", "--seconds", str(seconds), "-c", str(EXAMPLE / "pyxcp_conf.py"),
-                              "-l", "ERROR"],
+                              "-l", "ERROR", "--connect-timeout", "240"],
                              capture_output=True, text=True, timeout=300,
                              env={**os.environ, "HIL_XCP_TIMEOUT": "20", **env})
         if stop:
