@@ -35,12 +35,14 @@ def check_page(page) -> None:
     return rep
 
 
+@pytest.mark.slow
 def test_run_report_in_a_browser(tmp_path):
     run = run_experiment(load_experiment("hgo_fig3_4").truncated(0.6), tmp_path / "run", figures=True)
     rep = check_page(write_report(run.out_dir))
     assert len(rep.images) >= 5 and "hgo_fig3_4" in rep.title
 
 
+@pytest.mark.slow
 def test_sweep_report_in_a_browser(tmp_path):
     d = load_experiment("hgo_theta").truncated(0.3).to_dict()
     d["sweep"] = {"grid": {"target.estimator_options.hgo.theta": [20.0, 40.0]}}

@@ -146,6 +146,7 @@ def _preset_runs() -> list[tuple[str, Experiment]]:
     return out
 
 
+@pytest.mark.slow
 def test_every_shipped_preset_has_a_clean_budget():
     runs = _preset_runs()
     assert len(presets()) >= 20 and len(runs) > len(presets())

@@ -134,6 +134,7 @@ def test_bad_cli_arguments(tmp_path, args, fragment):
 FIGURES = ["currents.png", "duties.png", "flux.png", "speed.png", "torque.png", "report.html"]
 
 
+@pytest.mark.slow
 def test_run_writes_the_run_directory(runs):
     out = runs["blf"]
     assert sorted(p.name for p in out.iterdir()) == sorted(
@@ -162,12 +163,14 @@ def test_run_other_trace_formats(runs, fmt):
     assert json.loads((runs[fmt] / "run.json").read_text())["trace_format"] == fmt
 
 
+@pytest.mark.slow
 def test_seed_is_recorded(tmp_path):
     run(tmp_path / "s5", "--seed", "5")
     run_ = json.loads((tmp_path / "s5" / "run.json").read_text())
     assert run_["seed"] == 5 == run_["experiment"]["seed"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("override", [["--seed", "5"], ["--duration", "0.04"]])
 def test_override_with_a_load_step(tmp_path, override):
     exp = tmp_path / "load.toml"
@@ -190,6 +193,7 @@ def test_decode_every_frame(runs, fmt):
     assert "Pwm_DutyA=" in pwm and "Pwm_Enable=" in pwm
 
 
+@pytest.mark.slow
 def test_decode_limit_and_id(runs):
     trace = runs["blf"] / "trace.blf"
     frames = json.loads((runs["blf"] / "metrics.json").read_text())["bus"]["frames"]
@@ -263,6 +267,7 @@ def test_no_figures(tmp_path):
 
 
 # -- budget -----------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_budget_prints_the_layout_and_refuses_the_old_one_at_10_khz():
     """``hil budget``: the board's layout fits (exit 0, every channel listed with its frames, the
     loop latency and its periods); the rig-2025 layout at 10 kHz is refused with the figures;

@@ -178,6 +178,7 @@ def closed_loop(tmp_path_factory):
     return run_experiment(Experiment.from_dict(d), tmp_path_factory.mktemp("eckf"))
 
 
+@pytest.mark.slow
 def test_sensorless_loop_on_the_eckf_converges_at_100_rad_s_rated_load(closed_loop):
     """From x0 = 0 the ECKF converges and the sensorless drive holds 100 rad/s, also under the
     rated 3 N m. Tolerances: estimation within 0.1 rad/s and 0.03 Wb (the Euler bias at 100
@@ -194,6 +195,7 @@ def test_sensorless_loop_on_the_eckf_converges_at_100_rad_s_rated_load(closed_lo
     assert closed_loop.metrics["target_timing"]["estimators"]["eckf"]["step_us_mean"] > 0
 
 
+@pytest.mark.slow
 def test_unobservable_set_degrades_the_estimates(tmp_path):
     """Theorem 1: at zero stator frequency under load (DC currents and flux) the state is not
     observable. Measured: at 100 rad/s the ECKF is within 0.013 rad/s and 0.012 Wb; held at
@@ -209,6 +211,7 @@ def test_unobservable_set_degrades_the_estimates(tmp_path):
         assert abs(unobs[name]["flux_error"]["mean"]) > 2 * abs(obs[name]["flux_error"]["mean"]), name
 
 
+@pytest.mark.slow
 def test_table2_mean_errors_near_zero(tmp_path):
     """Table 2 at 150 rad/s and rated load, sensorless on the ECKF, without and with 0.03 A rms
     Hall noise: mean speed error within 0.05 % of the speed (the paper: 0 %), mean flux error

@@ -325,6 +325,7 @@ def test_a_crashing_node_leaves_a_complete_trace_and_says_so(tmp_path, monkeypat
     assert json.loads((out / "metrics.json").read_text())["ended"] == "crashed"
 
 
+@pytest.mark.slow
 def test_sigterm_ends_a_run_with_every_frame_in_the_trace(tmp_path):
     """SIGTERM to `hil run`: non-zero exit, no traceback, run.json ended = terminated, and the
     trace holds one measurement frame per sample done (nothing sent is lost)."""
@@ -349,6 +350,7 @@ def test_sigterm_ends_a_run_with_every_frame_in_the_trace(tmp_path):
     assert len(meas) in (n, n + 1)       # + the sample under way when the signal came
 
 
+@pytest.mark.slow
 def test_short_soak_every_injected_loss_detected_and_trace_complete(tmp_path):
     """benchmarks/soak.py in small: 2 s at 10 kHz, every fault kind on both hot-path frames at
     1e-3 per frame; the receivers' counts match the injected faults exactly, the trace file

@@ -79,6 +79,7 @@ def test_a_short_table_is_drawn_whole():
     assert np.array_equal(x, d["t"]) and np.array_equal(y, d["a"])
 
 
+@pytest.mark.slow
 def test_the_figure_worker_draws_a_runs_figures(tmp_path):
     run_experiment(load_experiment("hgo_sensored_step").truncated(0.3), tmp_path / "a", figures=False)
     w = figure_worker.FigureWorker()
@@ -169,6 +170,7 @@ def test_a_png_the_worker_cannot_write_is_an_oserror_of_the_run(tmp_path):
         w.collect()
 
 
+@pytest.mark.slow
 def test_the_process_record_says_where_a_runs_time_went(tmp_path):
     """metrics.json's ``process``: building, the loop (the run's wall time), the results and the
     figures within them; and ``hil run`` prints the split with its start-up and report, exits 0
@@ -194,6 +196,7 @@ def test_the_process_record_says_where_a_runs_time_went(tmp_path):
     json.loads((out / "run.json").read_text())
 
 
+@pytest.mark.slow
 def test_hil_rig_in_lockstep_draws_its_figures_in_the_worker(tmp_path):
     """The three node processes in lockstep: matplotlib loads beside them, the figures are the
     worker's, and metrics.json says so (on the wall clock the supervisor draws them itself)."""

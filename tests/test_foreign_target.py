@@ -66,6 +66,7 @@ def test_the_foreign_target_imports_nothing_of_the_rig():
     assert imports <= {"__future__", "argparse", "math", "sys", "time", "can", "cantools"}
 
 
+@pytest.mark.slow
 def test_a_foreign_v_f_target_drives_the_bench_in_lockstep(tmp_path):
     """The motor follows the V/f's frequency: at the end (0.7 s after the ramp) within 3 % below
     the synchronous speed 2 pi 10 / 2 = 31.4 rad/s (no load: a slip of a few tenths of a rad/s,
@@ -84,6 +85,7 @@ def test_a_foreign_v_f_target_drives_the_bench_in_lockstep(tmp_path):
     assert m["nodes"]["bench"].get("pwm_missing", 0) == 0
 
 
+@pytest.mark.slow
 def test_a_foreign_v_f_target_on_the_wall_clock(tmp_path):
     """On the wall clock the bench does not wait: what a busy machine does to the timing (late or
     missing duties, a 50 ms gap that sends the bench SAFE) is the measurement, not a failure.
@@ -108,6 +110,7 @@ def test_a_foreign_v_f_target_on_the_wall_clock(tmp_path):
         assert np.isfinite(w).all() and w.max() > 0.1 * W_SYNC
 
 
+@pytest.mark.slow
 def test_hil_bench_and_hil_target_as_two_commands_equal_hil_rig(tmp_path):
     """The rig's own target started apart (``hil target``) against ``hil bench``: the same drive as
     ``hil rig`` (lockstep is deterministic: the same true speed, sample for sample)."""

@@ -134,6 +134,7 @@ SECTION_KEYS = {
 }
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(st.sampled_from(sorted(SECTION_KEYS)), st.data())
 def test_random_values_in_known_keys_raise_only_experiment_error(section, data):

@@ -13,6 +13,8 @@ import sys
 import time
 import uuid
 
+import pytest
+
 from hil.interfaces.rxqovfl import DropWatch
 from hil.running import node as node_mod
 from hil.running.loss import frame_accounting, loss_line
@@ -81,6 +83,7 @@ def test_the_look_ahead_fits_half_the_loggers_socket():
     assert _lookahead(DropWatch(2048, 2048)) == MIN_LOOKAHEAD
 
 
+@pytest.mark.slow
 def test_a_starved_node_makes_a_lockstep_run_slower_never_a_fault(tmp_path):
     """Each node stopped (SIGSTOP) in turn for longer than every wall-clock timeout (PWM_WAIT,
     HEARTBEAT_TIMEOUT): the others wait for it, the run completes, and its trace holds every
@@ -109,6 +112,7 @@ def test_a_starved_node_makes_a_lockstep_run_slower_never_a_fault(tmp_path):
     assert m["frame_loss"]["frames_in_trace"] == m["nodes"]["recorder"]["frames"]
 
 
+@pytest.mark.slow
 def test_loss_accounting_of_a_clean_rig_run_is_exact(tmp_path):
     """Every frame the nodes sent is in the trace, counted per ID by the senders."""
     from test_multiproc import short

@@ -5,10 +5,13 @@ from __future__ import annotations
 import tempfile
 import tracemalloc
 
+import pytest
+
 from hil import load_experiment
 from hil.running.inprocess import run_experiment
 
 
+@pytest.mark.slow
 def test_memory_flat_in_the_run_length():
     """0.4 s against 1.6 s of the ECKF bench: the peak of Python's heap (tracemalloc: numpy's
     buffers included) does not grow with the samples (the decoded rows are on disk; measured

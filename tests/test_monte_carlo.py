@@ -93,6 +93,7 @@ def test_describe_gives_the_textbook_figures():
     assert describe([1.0])["ci95"] is None
 
 
+@pytest.mark.slow
 def test_a_study_of_a_plant_off_its_nameplate_shows_the_current_models_sensitivity(tmp_path):
     """The current model (the firmware's nominal R_R) on plants whose rotor resistance is drawn:
     its flux error follows the drawn R_R, and the statistics are those of the rows."""

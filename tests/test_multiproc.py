@@ -120,6 +120,7 @@ def rig_and_one(tmp_path_factory):
     return one, multi
 
 
+@pytest.mark.slow
 def test_processes_give_the_same_signals_as_one_process(rig_and_one):
     one, multi = rig_and_one
     assert multi.metrics["ended"] == "completed" and multi.metrics["nodes"]["exit_codes"] == {
@@ -194,10 +195,12 @@ def check_killed_target(tmp_path, bus: str) -> None:
     assert set(loss["lost"]) <= {"TGT_Pwm", "TGT_Telemetry", "TGT_Status"} and not loss["not_from_the_rig"]
 
 
+@pytest.mark.slow
 def test_killed_target_sends_the_bench_to_its_safe_state(tmp_path):
     check_killed_target(tmp_path, f"hil_uds:t{uuid.uuid4().hex[:8]}")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig, rc, ended", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
 def test_interrupted_rig_closes_the_trace(tmp_path, sig, rc, ended):
     """Ctrl-C, or SIGTERM (a CI job cancelled, systemd, timeout): the nodes go safe, the trace is
@@ -215,6 +218,7 @@ def test_interrupted_rig_closes_the_trace(tmp_path, sig, rc, ended):
     assert len(frames) == json.loads((tmp_path / "metrics.json").read_text())["nodes"]["recorder"]["frames"]
 
 
+@pytest.mark.slow
 def test_wall_clock_mode_reports_jitter(tmp_path):
     """Paced by the real clock: the statistics are there (whether this machine holds 4 kHz with
     three Python processes is a measurement, in the README, not a test)."""
@@ -230,6 +234,7 @@ def test_wall_clock_mode_reports_jitter(tmp_path):
     assert tim and tim[-1]["BenchTim_Overruns"] <= w["overruns"]             # on the bus too
 
 
+@pytest.mark.slow
 def test_channel_names_ending_in_digits_are_logged(tmp_path, monkeypatch):
     """A bus channel like 't123' must not leak into the trace's channel field (BLF has 16 bits).
     The rig is started from a directory with folders named like the rig's packages (a user's
@@ -244,6 +249,7 @@ def test_channel_names_ending_in_digits_are_logged(tmp_path, monkeypatch):
     assert {f.channel for f in read_frames(r.trace)} == {0}     # BLF channel 1, read back as 0
 
 
+@pytest.mark.slow
 def test_active_load_and_parameter_changes_at_the_same_sample_across_processes(tmp_path):
     """References and parameter changes take effect at the sample their Seq names on both
     sides of the bus: an active load step and a motor parameter change give the same signals

@@ -169,6 +169,7 @@ def test_the_installed_example_is_listed_with_its_distribution(installed):
     assert "entry point: hil_mras:MRAS from hil-mras-estimator 0.1.0" in line
 
 
+@pytest.mark.slow
 def test_the_installed_example_runs_in_an_experiment_like_a_built_in(installed, tmp_path):
     """The example experiment: the MRAS by its entry-point name, beside the ECKF, on the bus (its
     estimate in telemetry slot 1), in metrics and in the report. Tolerances: the MRAS tracks the

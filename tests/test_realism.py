@@ -128,6 +128,7 @@ def test_a_bad_inverter_value_is_one_cli_error_line(tmp_path: Path, capsys):
     assert len(lines) == 1 and "inverter.dead_time" in lines[0] and "0.000125 s" in lines[0], err
 
 
+@pytest.mark.slow
 def test_compensation_shrinks_the_low_speed_error(tmp_path: Path):
     """5 rad/s sensorless on the ECKF with a 2 us dead time (12.4 V per phase against R_s |i_s|
     ~ 33 V): uncompensated the estimate is several rad/s off and the shaft lags the reference;

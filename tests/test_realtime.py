@@ -155,6 +155,7 @@ def _hgo(duration: float):
     return load_experiment("hgo_sensored_step").truncated(duration).with_changes(can={"wire_time": False})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("in_bench", [True, False], ids=["logger-in-bench", "three-processes"])
 def test_wall_clock_rig_logs_every_frame(tmp_path, in_bench):
     """The wall-clock rig, with the logger in the bench's process (the default) or in its own:
@@ -203,6 +204,7 @@ def test_wall_clock_rig_logs_every_frame(tmp_path, in_bench):
         else True
 
 
+@pytest.mark.slow
 def test_interrupted_wall_clock_rig_keeps_every_frame(tmp_path):
     """Ctrl-C in a wall-clock run with the logger in the bench's process: the frames spooled so far
     are written, the trace is complete, no traceback."""
@@ -241,6 +243,7 @@ def test_realtime_options_are_checked(tmp_path):
     assert p.returncode == 2 and "--cpus" in p.stderr and "distinct" in p.stderr and "Traceback" not in p.stderr
 
 
+@pytest.mark.slow
 def test_a_full_disk_stops_a_wall_clock_run_and_keeps_what_it_spooled(tmp_path):
     """Every file limited to 2 MB (as a full disk refuses the next block): the spool's first chunk
     (5.2 MB) cannot be written; the run stops at once, names the file, exits 2 without a
@@ -266,6 +269,7 @@ def test_a_full_disk_stops_a_wall_clock_run_and_keeps_what_it_spooled(tmp_path):
     assert m["frame_loss"]["lost_total"] == 0
 
 
+@pytest.mark.slow
 def test_logger_in_the_bench_in_lockstep_gives_the_one_process_signals(tmp_path):
     """The bench's process with the schedule and the logger works in lockstep too (an option,
     ``logger_in_bench``): the decoded signals equal the one-process run's, bit for bit."""
@@ -281,6 +285,7 @@ def test_logger_in_the_bench_in_lockstep_gives_the_one_process_signals(tmp_path)
     assert same_signals(r.signals, one.signals) == []
 
 
+@pytest.mark.slow
 def test_hil_rig_on_the_wall_clock_in_one_command(tmp_path):
     """``hil rig EXPERIMENT --clock wall``: no bus to name (a hil_uds channel of its own); the
     timing summary printed and in the report (whether this machine holds the rate is a
@@ -296,6 +301,7 @@ def test_hil_rig_on_the_wall_clock_in_one_command(tmp_path):
     assert m["frame_loss"]["lost_total"] == 0
 
 
+@pytest.mark.slow
 def test_the_supervisor_waits_while_the_trace_is_written(tmp_path):
     """A node that failed makes the supervisor stop the others after a grace time, but not the
     bench's process while it writes the trace after its loop (``node-manager.writing``)."""

@@ -32,6 +32,7 @@ def runs(tmp_path_factory):
     return hgo, eckf
 
 
+@pytest.mark.slow
 def test_report_of_a_paper_preset(runs):
     hgo, _ = runs
     page = write_report(hgo.out_dir).read_text()
@@ -45,6 +46,7 @@ def test_report_of_a_paper_preset(runs):
     assert f"{m:.4g}" in page                                       # the metrics table holds the run's numbers
 
 
+@pytest.mark.slow
 def test_cli_run_writes_the_report_and_no_report_skips_it(tmp_path):
     r = hil("run", "hgo_sensored_step", "--duration", "0.1", "--out", tmp_path / "a")
     assert r.returncode == 0, r.stderr
@@ -55,6 +57,7 @@ def test_cli_run_writes_the_report_and_no_report_skips_it(tmp_path):
     assert r.returncode == 2 and "no such run directory" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_sweep_report_links_its_variants(tmp_path):
     d = load_experiment("hgo_theta").truncated(0.6).to_dict()
     d["sweep"] = {"grid": {"target.estimator_options.hgo.theta": [20.0, 40.0]}}
@@ -82,6 +85,7 @@ def test_trace_decodes_to_the_same_signals(tmp_path, fmt):
         assert np.allclose(sig[k], r.signals[k], equal_nan=True, rtol=1e-9, atol=1e-9), k
 
 
+@pytest.mark.slow
 def test_plot_and_export(runs, tmp_path):
     hgo, _ = runs
     r = hil("plot", hgo.trace, "Tru_Speed", "Tel_SpeedEst", "--out", tmp_path / "p.png",

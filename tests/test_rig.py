@@ -32,6 +32,7 @@ def _window(sig, t0, t1):
     return (sig["t"] >= t0) & (sig["t"] < t1)
 
 
+@pytest.mark.slow
 def test_eckf_bench_sensored_step_settles(eckf_run):
     """100 rad/s step at 1 s, 3 N m brake load at 2 s (DS1103, 10 kHz).
 

@@ -9,6 +9,8 @@ import signal
 import subprocess
 import sys
 
+import pytest
+
 from hil.results.rundir import RUN_JSON_RESERVE, clear_outputs, reserve_run_json, write_run_json
 from hil.traces.readers import read_frames
 
@@ -81,6 +83,7 @@ def _limit_file_size() -> None:
     resource.setrlimit(resource.RLIMIT_FSIZE, (1_000_000, 1_000_000))
 
 
+@pytest.mark.slow
 def test_a_full_disk_stops_the_run_names_the_file_and_keeps_the_trace(tmp_path):
     """Every file limited to 1 MB (RLIMIT_FSIZE, as a full disk would refuse the next block):
     the trace fills up during the run. The run stops with a clear error naming trace.blf (exit 2,
@@ -102,6 +105,7 @@ def test_a_full_disk_stops_the_run_names_the_file_and_keeps_the_trace(tmp_path):
     assert len(frames) >= rec["frames"] > 0
 
 
+@pytest.mark.slow
 def test_a_full_disk_stops_a_rig_run_too(tmp_path):
     """The same on hil rig (three processes, the limit inherited by each): the manager, which
     writes the trace, stops at the error; the supervisor says write_error, names the file and

@@ -41,6 +41,7 @@ def test_variants_and_grid_expand_and_validate():
         Experiment.from_dict(small_experiment(metrics={"windows": {"w": [0.2, 0.5]}}))
 
 
+@pytest.mark.slow
 def test_sweep_runs_every_variant_and_summarises(tmp_path):
     exp = Experiment.from_dict(small_experiment(
         sweep={"grid": {"target.estimator_options.current_model.detune.R_R": [1.0, 2.0]}}, paper={"source": "test"}))

@@ -53,6 +53,7 @@ def _quiet(*a):
     pass
 
 
+@pytest.mark.slow
 def test_a_local_cluster_gives_the_in_process_summary_and_the_same_traces(tmp_path):
     from hil.running.sweep_exec import OnDask
     exp = Experiment.from_dict(_base(sweep={
@@ -107,6 +108,7 @@ def _dies_once(task, out_dir):
     return VariantResult(task.index, row={"label": task.label, "errors": {}, "ended": "completed"})
 
 
+@pytest.mark.slow
 def test_a_lost_worker_s_task_is_retried_and_one_whose_workers_all_died_is_reported(tmp_path):
     import cloudpickle
 
@@ -139,6 +141,7 @@ def _wait_for(path: Path, procs: list[subprocess.Popen], timeout: float = 120.0)
         time.sleep(0.2)
 
 
+@pytest.mark.slow
 def test_a_preset_sweep_on_a_scheduler_and_workers_started_with_dasks_command_lines(tmp_path):
     """``dask scheduler`` and two ``dask worker`` on localhost; ``hil run --scheduler`` gives the
     summary of the in-process run, with the files transferred back and with ``--shared``."""

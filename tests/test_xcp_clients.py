@@ -42,6 +42,7 @@ def a2l_session(text: str, tmp_path: Path):
     return pya2l.import_a2l(str(p), in_memory=True, progress_bar=False, loglevel="ERROR")
 
 
+@pytest.mark.slow
 def test_the_a2l_reads_without_errors_and_matches_the_map(tmp_path):
     pytest.importorskip("pya2l")
     from pya2l import model
@@ -277,6 +278,7 @@ def _preset_with_xcp(**xcp) -> str:
     return text + "\n[xcp]\nenabled = true\n" + "".join(f"{k} = {str(v).lower()}\n" for k, v in xcp.items())
 
 
+@pytest.mark.slow
 def test_hil_rig_lockstep_on_hil_uds_with_the_example_session_and_config(tmp_path):
     channel = f"xcp{uuid.uuid4().hex[:8]}"
     s, m = run_example_session(_preset_with_xcp(hold=True), tmp_path, f"hil_uds:{channel}", "lockstep",
@@ -289,6 +291,7 @@ def test_hil_rig_lockstep_on_hil_uds_with_the_example_session_and_config(tmp_pat
     assert m["ended"] == "completed" and x["a2l"] == "hgo_fig3_4.a2l"
 
 
+@pytest.mark.slow
 def test_hil_target_serves_xcp_beside_hil_bench(tmp_path):
     """The virtual target started on its own (``hil target``, the plug-in issue's command) serves
     XCP as in ``hil rig``: its record is in its own results (node-target.json)."""
