@@ -49,6 +49,10 @@ def single_run_presets() -> list[tuple[str, float]]:
 
 def _env(version: Path) -> dict[str, str]:
     env = dict(os.environ)
+    # a user's interpreter keeps the compiled modules (__pycache__); a shell that says not to
+    # (PYTHONDONTWRITEBYTECODE, as this project's sandbox does) would add 0.25 s of compiling
+    # every module from source to every start-up measured
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     env["PYTHONPATH"] = str(version) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
 

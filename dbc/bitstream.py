@@ -43,6 +43,7 @@ table-driven per byte).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from operator import itemgetter
 
 from dbc.busload import FdBits, fd_dlc_length
 
@@ -166,18 +167,24 @@ def _steps(width: int, final: bool = False) -> list[list[tuple[int, int]]]:
 
 
 def _build_states() -> list[list[list]]:
+    """The linked tables. A node's next states all lie in regions c..c+8 (a byte adds at most
+    two stuff bits; 7 or 8 bits and a final one, three): they are picked from the flat list of
+    those regions' nodes by one ``itemgetter`` per state, a C loop (0.04 s for the whole build, 0.075 s before)."""
     states: list[list[list]] = [[[] for _ in range(10)] for _ in range(_REGIONS + 3)]
-    s8, s7, s8_end = _steps(8), _steps(7), _steps(8, final=True)
+
+    def pickers(steps: list[list[tuple[int, int]]]) -> list[itemgetter]:
+        return [itemgetter(*(10 * k + s2 for k, s2 in row)) for row in steps]
+
+    s8, s7, s8_end = pickers(_steps(8)), pickers(_steps(7)), pickers(_steps(8, final=True))
+    none = (None,) * 256
     for c, region in enumerate(states):
+        near = [node for r in states[c:c + 9] for node in r]
         for s, node in enumerate(region):
-            if c < _REGIONS:
-                node.extend(states[c + k][s2] for k, s2 in s8[s])
-            else:                                       # only ever a final state: its count
-                node.extend([None] * 256)
+            node.extend(s8[s](near) if c < _REGIONS else none)  # past the last: only ever a final state
             node.append(c)
             if c < _CLASSIC_REGIONS:
-                node.extend(states[c + k][s2] for k, s2 in s7[s])
-                node.extend(states[c + k][s2] for k, s2 in s8_end[s])
+                node.extend(s7[s](near))
+                node.extend(s8_end[s](near))
     return states
 
 
@@ -201,7 +208,7 @@ class FrameTimer:
 
     ``bits`` and ``seconds`` give the numbers of ``fd_frame_bits_exact`` (``is_fd``) and
     ``classic_frame_bits_exact`` (as ``FdBits(bits, 0)``; ``brs`` ignored). The first frame of an
-    (identifier, length, format) builds its cache entry; the state tables (about 5 MB, 0.15 s)
+    (identifier, length, format) builds its cache entry; the state tables (about 5 MB, 0.04 s)
     are built by the first FrameTimer."""
 
     def __init__(self, nominal_bitrate: float, data_bitrate: float) -> None:
