@@ -250,3 +250,39 @@ def test_without_dask_a_sweep_runs_in_process_and_says_so(tmp_path, monkeypatch,
     assert json.loads((tmp_path / "o" / "metrics.json").read_text())["execution"]["mode"] == "in-process"
     assert main(["run", str(path), "--out", str(tmp_path / "p"), "--workers", "2"]) == 2
     assert "--workers 2 needs Dask" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_ctrl_c_on_a_local_cluster_keeps_the_finished_variants_and_prints_no_traceback(tmp_path):
+    """Ctrl-C in a terminal goes to the whole process group: the client, and the cluster's workers
+    (which start with SIGINT ignored). The sweep stops with status 130, no traceback, and every
+    variant that finished is in the summary (its row, its run directory)."""
+    variants = ", ".join(f'{{ label = "v{i}", set = {{ seed = {i + 1} }} }}' for i in range(16))
+    f = tmp_path / "dk.toml"
+    f.write_text(SWEEP_TOML.replace(
+        'variants = [{ label = "a", set = {} }, { label = "b", set = {} }, { label = "c", set = { seed = 2 } }]',
+        f"variants = [{variants}]"))
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "hil", "run", str(f), "--workers", "2", "--out", str(out),
+                          "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    lines = []
+    try:
+        for line in p.stdout:       # the first finished variants, then Ctrl-C to the process group
+            lines.append(line)
+            if sum("] v" in x for x in lines) >= 2:
+                os.killpg(p.pid, 2)
+                break
+        rest, err = p.communicate(timeout=180)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, 9)
+    text = "".join(lines) + rest
+    assert p.returncode == 130, (p.returncode, text, err)
+    assert "Traceback" not in text + err, text + err
+    done = [x for x in text.splitlines() if x.strip().startswith("[") and "] v" in x]
+    summary = json.loads((out / "metrics.json").read_text())
+    assert summary["ended"] == "interrupted"
+    assert 2 <= summary["done"] == len(summary["rows"]) == len(done) < 16
+    for r in summary["rows"]:
+        assert (out / r["dir"] / "trace.blf").stat().st_size > 0

@@ -11,15 +11,19 @@ has its task retried on another by Dask's scheduler (``distributed.scheduler.all
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import logging
 import secrets
+import signal
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 from hil.errors import HilError
 from hil.running.sweep_tasks import VariantResult, VariantTask, probe_storage, run_variant, worker_versions
+from hil.traces.recorder import signals_held
 
 #: how long a client waits for a scheduler to answer
 CONNECT_TIMEOUT = "10s"
@@ -61,9 +65,10 @@ class OnDask:
         self.cluster = None
         try:
             if address is None:
-                self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                            dashboard_address=":0" if _has_bokeh() else None,
-                                            silence_logs=logging.ERROR)
+                with _children_ignore_sigint():
+                    self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                                dashboard_address=":0" if _has_bokeh() else None,
+                                                silence_logs=logging.CRITICAL)
                 self.client = Client(self.cluster)
             else:
                 self.client = Client(address, timeout=CONNECT_TIMEOUT)
@@ -168,7 +173,13 @@ class OnDask:
                 if nxt is not None:
                     ac.add(nxt)
         except BaseException:
-            self.client.cancel(list(pending))
+            # Ctrl-C (or SIGTERM): the variants that have finished by now are kept, the rest cancelled
+            with signals_held():
+                for f, t in list(pending.items()):
+                    if f.status in ("finished", "error"):
+                        del pending[f]
+                        on_result(self._result(f, t))
+                self.client.cancel(list(pending))
             raise
 
     @staticmethod
@@ -188,6 +199,24 @@ class OnDask:
                     x.close()
                 except Exception:   # closing after a failure: nothing more to report
                     pass
+
+
+@contextlib.contextmanager
+def _children_ignore_sigint() -> Iterator[None]:
+    """The local cluster's worker processes start with SIGINT ignored (a started process keeps
+    an ignored signal ignored): a Ctrl-C in the terminal goes to the whole process group, and the
+    workers would each die of it with a traceback while the client stops them itself. (The
+    cluster's own logs are silenced below CRITICAL: a worker's failure reaches the summary as a
+    failed run, and at the shutdown after a Ctrl-C a worker logs its lost scheduler as an error
+    with a traceback.)"""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _unlink_probe(out_dir: str, token: str) -> None:
