@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import shutil
 import struct
 import sys
@@ -301,6 +302,22 @@ def test_plot_cannot_tell_the_rate_from_equal_timestamps(runs, tmp_path, capsys)
     assert_error(rc, err, "same.log: cannot tell the sample rate", "give --rate")
     rc, out, err = cli(capsys, "plot", path, "--rate", "10000")
     assert rc == 0 and out.startswith("signals: "), err
+
+
+def test_plot_warns_when_rate_contradicts_the_run(runs, tmp_path, capsys):
+    """--rate overrides run.json's rate; one that differs from it (or, without run.json, from the
+    measurement frames' spacing) stretches the time axis: said, not silent."""
+    f_s = json.loads((runs["log"] / "run.json").read_text())["board"]["f_s"]
+    rc, _, err = cli(capsys, "plot", runs["log"] / "trace.log", "--rate", str(f_s))
+    assert rc == 0 and not err, err
+    rc, _, err = cli(capsys, "plot", runs["log"] / "trace.log", "--rate", str(f_s / 10))
+    assert rc == 0 and f"differs from the run's (run.json) {f_s:g} Hz" in warnings(err)[0], err
+    alone = tmp_path / "trace.log"                             # no run.json: the frames' spacing
+    alone.write_bytes((runs["log"] / "trace.log").read_bytes())
+    rc, _, err = cli(capsys, "plot", alone, "--rate", str(f_s / 10))
+    assert rc == 0 and "differs from the measurement frames' spacing" in warnings(err)[0], err
+    rc, _, err = cli(capsys, "plot", alone, "--rate", str(f_s))
+    assert rc == 0 and not err, err
 
 
 # -- arguments of every subcommand --------------------------------------------------------------------

@@ -161,8 +161,10 @@ def trace_signals(path: str | Path, dbc: str | Path = DBC_PATH, rate: float | No
         raise HilError(f"--rate {rate}: expected a positive sample rate in Hz")
     codec = RigCodec(dbc, protocol=False)
     rows, meas_ts = _decode_rows(path, codec, dbc, warn)
-    rate, calibration = _run_json(path, rate)
-    T_s = 1.0 / _sample_rate(path, rate, meas_ts)
+    run_rate, calibration = _run_json(path)
+    if rate is not None:
+        _check_rate(path, rate, run_rate, meas_ts, warn)
+    T_s = 1.0 / _sample_rate(path, run_rate if rate is None else rate, meas_ts)
     tables = _tables(codec, rows)
     return build_signals(tables, T_s, _sample_count(path, tables, dbc), calibration), T_s
 
@@ -199,21 +201,35 @@ def _decode_rows(path: Path, codec: RigCodec, dbc: str | Path, warn: Warn) -> tu
     return rows, meas_ts
 
 
-def _run_json(path: Path, rate: float | None) -> tuple[float | None, dict[str, float] | None]:
-    """The sample rate (``rate`` if given) and sensor calibration of the run from ``run.json``
-    beside the trace; what it cannot give (no file, a bad one) stays as it was, or None."""
-    calibration = None
+def _run_json(path: Path) -> tuple[float | None, dict[str, float] | None]:
+    """The sample rate and sensor calibration of the run from ``run.json`` beside the trace;
+    what it cannot give (no file, a bad one) is None."""
+    calibration = rate = None
     if (path.parent / "run.json").is_file():      # the run's own rate and sensor calibration
         try:
             run = json.loads((path.parent / "run.json").read_text())
-            if rate is None:
-                rate = float(run["board"]["f_s"])
+            rate = float(run["board"]["f_s"])
             from hil.experiment import Experiment
             from hil.running import build
             calibration = build.calibration_dict(Experiment.from_dict(run["experiment"]))
         except (OSError, ValueError, KeyError, TypeError, HilError):
             pass
     return rate, calibration
+
+
+def _check_rate(path: Path, rate: float, run_rate: float | None, meas_ts: list[float], warn: Warn) -> None:
+    """Warn when a ``--rate`` given differs by more than 1 % from the run's own (``run.json``) or,
+    without one, from the measurement frames' median spacing: the signals' time axis k T_s would
+    then be stretched by the ratio."""
+    if run_rate is not None and math.isfinite(run_rate) and run_rate > 0:
+        other, where = run_rate, "the run's (run.json)"
+    elif len(meas_ts) >= 2 and (spacing := float(np.median(np.diff(meas_ts)))) > 0:
+        other, where = 1.0 / spacing, "the measurement frames' spacing"
+    else:
+        return
+    if abs(rate / other - 1.0) > 0.01:
+        warn(f"{path}: --rate {rate:g} Hz differs from {where} {other:g} Hz: the signals' time axis is "
+             f"stretched by {other / rate:.4g}")
 
 
 def _sample_rate(path: Path, rate: float | None, meas_ts: list[float]) -> float:
