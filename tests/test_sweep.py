@@ -41,6 +41,31 @@ def test_variants_and_grid_expand_and_validate():
         Experiment.from_dict(small_experiment(metrics={"windows": {"w": [0.2, 0.5]}}))
 
 
+def test_a_large_grid_validates_each_value_at_load_and_the_rest_as_it_runs(monkeypatch):
+    """Up to VALIDATE_ALL runs, every run is validated when the sweep is loaded; a larger grid (13^3
+    = 2197 points here) has each value of each key validated once, and its last point, so that it
+    loads at once; a value that cannot run is still refused before anything runs."""
+    from hil.experiment.sweeps import VALIDATE_ALL
+    calls = []
+    real = Experiment.variant
+    monkeypatch.setattr(Experiment, "variant", lambda self, label, st: calls.append(st) or real(self, label, st))
+    values = [1.0 + 0.01 * i for i in range(13)]
+    keys = [f"target.estimator_options.current_model.detune.{k}" for k in ("R_R", "R_s", "L_M")]
+    big = {"grid": dict.fromkeys(keys, values)}
+    exp = Experiment.from_dict(small_experiment(sweep=big))
+    assert exp.n_variants == 13 ** 3 > VALIDATE_ALL
+    assert len(calls) == 3 * 13 + 1
+    assert {st[k] for st in calls for k in keys} == set(values)
+    assert calls[-1] == dict.fromkeys(keys, values[-1])
+    calls.clear()
+    small = {"grid": dict.fromkeys(keys, values[:10])}
+    Experiment.from_dict(small_experiment(sweep=small))
+    assert len(calls) == 1000                                   # every run
+    bad = {"grid": {**big["grid"], "sensors.current_noise": [0.0, 0.01, -1.0]}}
+    with pytest.raises(ExperimentError, match=r"current_noise=-1.0.*expected a number >= 0"):
+        Experiment.from_dict(small_experiment(sweep=bad))
+
+
 @pytest.mark.slow
 def test_sweep_runs_every_variant_and_summarises(tmp_path):
     exp = Experiment.from_dict(small_experiment(

@@ -74,6 +74,31 @@ def points(sweep: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
     return out
 
 
+VALIDATE_ALL = 2000
+"""A sweep of up to this many runs has every run validated when it is loaded; a larger one (a
+grid of 10^4..10^6 points would take 5 s..8 min, at 0.5 ms a run, with nothing to show) has
+:func:`checked_points` validated, and the rest as they run (a run that fails its validation is a
+failed run of the sweep, its error in its row)."""
+
+
+def checked_points(sweep: dict[str, Any]) -> Iterator[tuple[str, dict[str, Any]]]:
+    """The points a large sweep validates when it is loaded: every variant, every value of each
+    grid key (the other keys at their first value), and the grid's last point; of a Monte Carlo
+    study, its first draw of each."""
+    for v in sweep["variants"]:
+        yield v["label"], v["set"]
+    grid = sweep["grid"]
+    if grid:
+        keys = list(grid)
+        first = {k: grid[k][0] for k in keys}
+        for k in keys:
+            for value in grid[k]:
+                st = {**first, k: value}
+                yield ", ".join(f"{x.split('.')[-1]}={v}" for x, v in st.items()), st
+        last = {k: grid[k][-1] for k in keys}
+        yield ", ".join(f"{x.split('.')[-1]}={v}" for x, v in last.items()), last
+
+
 def count(sweep: dict[str, Any]) -> int:
     """How many runs :func:`runs` yields."""
     n_points = len(sweep["variants"]) + (math.prod(len(v) for v in sweep["grid"].values()) if sweep["grid"] else 0)
