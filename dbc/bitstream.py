@@ -167,9 +167,9 @@ def _steps(width: int, final: bool = False) -> list[list[tuple[int, int]]]:
 
 
 def _build_states() -> list[list[list]]:
-    """The linked tables. A node's next states all lie in regions c..c+8 (a byte adds at most
-    two stuff bits; 7 or 8 bits and a final one, three): they are picked from the flat list of
-    those regions' nodes by one ``itemgetter`` per state, a C loop (0.04 s for the whole build, 0.075 s before)."""
+    """The linked tables. A node's next states all lie in regions c..c+3 (8 bits add at most two
+    stuff bits, and a final one a third): they are picked from the flat list of those regions'
+    nodes by one ``itemgetter`` per state, a C loop (0.04 s for the whole build, 0.075 s before)."""
     states: list[list[list]] = [[[] for _ in range(10)] for _ in range(_REGIONS + 3)]
 
     def pickers(steps: list[list[tuple[int, int]]]) -> list[itemgetter]:
@@ -178,7 +178,7 @@ def _build_states() -> list[list[list]]:
     s8, s7, s8_end = pickers(_steps(8)), pickers(_steps(7)), pickers(_steps(8, final=True))
     none = (None,) * 256
     for c, region in enumerate(states):
-        near = [node for r in states[c:c + 9] for node in r]
+        near = [node for r in states[c:c + 4] for node in r]
         for s, node in enumerate(region):
             node.extend(s8[s](near) if c < _REGIONS else none)  # past the last: only ever a final state
             node.append(c)

@@ -315,7 +315,7 @@ def test_plot_warns_when_rate_contradicts_the_run(runs, tmp_path, capsys):
     alone = tmp_path / "trace.log"                             # no run.json: the frames' spacing
     alone.write_bytes((runs["log"] / "trace.log").read_bytes())
     rc, _, err = cli(capsys, "plot", alone, "--rate", str(f_s / 10))
-    assert rc == 0 and "differs from the measurement frames' spacing" in warnings(err)[0], err
+    assert rc == 0 and "that the measurement frames suggest" in warnings(err)[0], err
     rc, _, err = cli(capsys, "plot", alone, "--rate", str(f_s))
     assert rc == 0 and not err, err
 

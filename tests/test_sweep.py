@@ -64,6 +64,16 @@ def test_a_large_grid_validates_each_value_at_load_and_the_rest_as_it_runs(monke
     bad = {"grid": {**big["grid"], "sensors.current_noise": [0.0, 0.01, -1.0]}}
     with pytest.raises(ExperimentError, match=r"current_noise=-1.0.*expected a number >= 0"):
         Experiment.from_dict(small_experiment(sweep=bad))
+    # the limit counts points, not runs: 1000 points of 3 draws each are all validated (draw 0)
+    calls.clear()
+    mc = {"n": 3, "seed": 1, "vary": {"sensors.current_noise": {"uniform": [0.0, 0.02]}}}
+    Experiment.from_dict(small_experiment(sweep={**small, "monte_carlo": mc}))
+    assert len(calls) == 1000 and all("sensors.current_noise" in st for st in calls)
+    # a Monte Carlo study of many draws and no other point still has its first draw validated
+    for n in (VALIDATE_ALL, VALIDATE_ALL + 1):
+        with pytest.raises(ExperimentError, match=r"\[sweep\] '#0+'.*as_built"):
+            Experiment.from_dict(small_experiment(sweep={"monte_carlo": {
+                "n": n, "seed": 1, "vary": {"bench.as_built.R_RR": {"uniform": [0.9, 1.1]}}}}))
 
 
 @pytest.mark.slow

@@ -133,6 +133,42 @@ def test_a_lost_worker_s_task_is_retried_and_one_whose_workers_all_died_is_repor
     assert len(lost) == 1 and "its worker died each time" in lost[0].error
 
 
+def _quick(task, out_dir):
+    """A task that returns at once and leaves a mark that it ran."""
+    (Path(task.run_kw["marker"]) / f"done-{task.index}").write_text("done\n")
+    return VariantResult(task.index, row={"label": task.label, "errors": {}, "ended": "completed"})
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_keeps_every_run_that_finished_before_it(tmp_path):
+    """A Ctrl-C while the first result is handled: the runs that had finished by then (all four
+    in flight, here) are kept, not only the one being handled."""
+    import cloudpickle
+
+    from hil.running.sweep_exec import OnDask
+    from hil.running.sweep_tasks import VariantTask
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    exp = Experiment.from_dict(_base())
+    tasks = [VariantTask(i, f"v{i}", {}, {}, exp, f"{i:02d}_v{i}", None, {"marker": str(tmp_path)}) for i in range(4)]
+    got: list[VariantResult] = []
+
+    def on_result(res):
+        got.append(res)
+        if len(got) == 1:           # the other three finish, then the Ctrl-C comes
+            t0 = time.monotonic()
+            while len(list(tmp_path.glob("done-*"))) < 4 and time.monotonic() - t0 < 120:
+                time.sleep(0.05)
+            time.sleep(1.0)         # their results reach the client
+            raise KeyboardInterrupt
+    ex = OnDask(workers=2)          # a window of 4 tasks: all in flight at once
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            ex.map(tasks, tmp_path, on_result, fn=_quick)
+    finally:
+        ex.close()
+    assert sorted(r.index for r in got) == [0, 1, 2, 3]
+
+
 def _wait_for(path: Path, procs: list[subprocess.Popen], timeout: float = 120.0) -> None:
     t0 = time.monotonic()
     while not path.exists():

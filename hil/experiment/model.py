@@ -21,16 +21,15 @@ from pathlib import Path
 from typing import Any
 
 from hil.errors import ExperimentError
-from hil.experiment import monte_carlo
 from hil.experiment.bus import resolve_can
 from hil.experiment.keys import SCHEMA
 from hil.experiment.power_stage import resolve_power_stage, resolve_u_dc
 from hil.experiment.profiles import with_profile
 from hil.experiment.schedule import ScheduleEntry, validate_faults, validate_schedule
 from hil.experiment.schema import validate
-from hil.experiment.sweeps import VALIDATE_ALL, checked_points, set_dotted
 from hil.experiment.sweeps import count as sweep_count
 from hil.experiment.sweeps import runs as sweep_runs
+from hil.experiment.sweeps import set_dotted, validated_points
 
 __all__ = ["Experiment", "ScheduleEntry"]
 
@@ -111,16 +110,8 @@ class Experiment:
         exp = cls(cfg, schedule, source)
         exp._check_names()
         if exp.is_sweep:        # validate the variants now, not mid-sweep (of a Monte Carlo study, draw 0)
-            sweep = exp.config["sweep"]
-            if sweep_count(sweep) <= VALIDATE_ALL:
-                for label, st, where in sweep_runs(sweep):
-                    if not where["draw"]:
-                        exp.variant(label, st)
-            else:               # thousands of runs: each value once; the rest as they run
-                mc = sweep.get("monte_carlo") or {}
-                draw0 = monte_carlo.draw(mc, 0) if mc else {}
-                for label, st in checked_points(sweep):
-                    exp.variant(label, {**draw0, **st})
+            for label, st in validated_points(exp.config["sweep"]):
+                exp.variant(label, st)
         return exp
 
     def _check_names(self) -> None:

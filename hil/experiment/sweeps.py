@@ -62,48 +62,75 @@ def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def points(sweep: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+def points(sweep: dict[str, Any]) -> Iterator[tuple[str, dict[str, Any]]]:
     """(label, settings) of the variants in order, then of the grid's product (labelled
-    ``key=value, ...`` by the last part of each key)."""
-    out: list[tuple[str, dict[str, Any]]] = [(v["label"], v["set"]) for v in sweep["variants"]]
+    ``key=value, ...`` by the last part of each key), one at a time; of a Monte Carlo study
+    without either, its one point ``("", {})``."""
+    for v in sweep["variants"]:
+        yield v["label"], v["set"]
     if sweep["grid"]:
         keys = list(sweep["grid"])
         for values in itertools.product(*(sweep["grid"][k] for k in keys)):
-            st = dict(zip(keys, values, strict=True))
-            out.append((", ".join(f"{k.split('.')[-1]}={v}" for k, v in st.items()), st))
-    return out
+            yield _grid_point(dict(zip(keys, values, strict=True)))
+    elif not sweep["variants"] and sweep.get("monte_carlo"):
+        yield "", {}
+
+
+def n_points(sweep: dict[str, Any]) -> int:
+    """How many points :func:`points` yields."""
+    n = len(sweep["variants"]) + (math.prod(len(v) for v in sweep["grid"].values()) if sweep["grid"] else 0)
+    return n if n or not sweep.get("monte_carlo") else 1
+
+
+def _grid_point(st: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    return ", ".join(f"{k.split('.')[-1]}={v}" for k, v in st.items()), st
 
 
 VALIDATE_ALL = 2000
-"""A sweep of up to this many runs has every run validated when it is loaded; a larger one (a
-grid of 10^4..10^6 points would take 5 s..8 min, at 0.5 ms a run, with nothing to show) has
+"""A sweep of up to this many points (variants and grid points; of a Monte Carlo study, each
+point's first draw) has every one validated when it is loaded; a larger one (a grid of
+10^4..10^6 points would take 5 s..8 min, at 0.5 ms a point, with nothing to show) has
 :func:`checked_points` validated, and the rest as they run (a run that fails its validation is a
-failed run of the sweep, its error in its row)."""
+failed run of the sweep, its error in its row). A combination of values of several keys that
+cannot run together is then found when it runs."""
+
+
+def validated_points(sweep: dict[str, Any]) -> Iterator[tuple[str, dict[str, Any]]]:
+    """The points validated when a sweep is loaded, each with its first Monte Carlo draw and
+    labelled as its run (:func:`runs`): every point, or past :data:`VALIDATE_ALL` points the
+    :func:`checked_points`."""
+    mc = sweep.get("monte_carlo") or {}
+    chosen = points(sweep) if n_points(sweep) <= VALIDATE_ALL else checked_points(sweep)
+    if not mc:
+        yield from chosen
+        return
+    draw0 = monte_carlo.draw(mc, 0)
+    width = len(str(mc["n"] - 1))
+    for label, st in chosen:
+        yield (f"{label} #{0:0{width}d}" if label else f"#{0:0{width}d}"), {**draw0, **st}
 
 
 def checked_points(sweep: dict[str, Any]) -> Iterator[tuple[str, dict[str, Any]]]:
     """The points a large sweep validates when it is loaded: every variant, every value of each
     grid key (the other keys at their first value), and the grid's last point; of a Monte Carlo
-    study, its first draw of each."""
-    for v in sweep["variants"]:
-        yield v["label"], v["set"]
+    study without either, its one point."""
+    yield from ((v["label"], v["set"]) for v in sweep["variants"])
     grid = sweep["grid"]
     if grid:
         keys = list(grid)
         first = {k: grid[k][0] for k in keys}
         for k in keys:
             for value in grid[k]:
-                st = {**first, k: value}
-                yield ", ".join(f"{x.split('.')[-1]}={v}" for x, v in st.items()), st
-        last = {k: grid[k][-1] for k in keys}
-        yield ", ".join(f"{x.split('.')[-1]}={v}" for x, v in last.items()), last
+                yield _grid_point({**first, k: value})
+        yield _grid_point({k: grid[k][-1] for k in keys})
+    elif not sweep["variants"] and sweep.get("monte_carlo"):
+        yield "", {}
 
 
 def count(sweep: dict[str, Any]) -> int:
     """How many runs :func:`runs` yields."""
-    n_points = len(sweep["variants"]) + (math.prod(len(v) for v in sweep["grid"].values()) if sweep["grid"] else 0)
     mc = sweep.get("monte_carlo") or {}
-    return max(n_points, 1 if mc else 0) * (mc["n"] if mc else 1)
+    return n_points(sweep) * (mc["n"] if mc else 1)
 
 
 def runs(sweep: dict[str, Any]) -> Iterator[tuple[str, dict[str, Any], dict[str, Any]]]:
@@ -113,8 +140,7 @@ def runs(sweep: dict[str, Any]) -> Iterator[tuple[str, dict[str, Any], dict[str,
     of its variant. With ``monte_carlo`` each variant (or
     the experiment itself, without variants) runs its ``n`` draws, labelled ``LABEL #007``."""
     mc = sweep.get("monte_carlo") or {}
-    base = points(sweep) or ([("", {})] if mc else [])
-    for point, (label, st) in enumerate(base):
+    for point, (label, st) in enumerate(points(sweep)):
         if not mc:
             yield label, st, {"group": None, "draw": None}
             continue

@@ -72,6 +72,9 @@ class OnDask:
                 self.client = Client(self.cluster)
             else:
                 self.client = Client(address, timeout=CONNECT_TIMEOUT)
+        except KeyboardInterrupt:
+            self.close()
+            raise
         except Exception as exc:     # refused, timed out, a protocol without its configuration
             self.close()
             where = f"the Dask scheduler at {address}" if address else "a local Dask cluster"
@@ -166,21 +169,35 @@ class OnDask:
         ac = as_completed(first)
         try:
             for f in ac:
-                t = pending.pop(f)
-                on_result(self._result(f, t))
+                res = self._result(f, pending[f])
+                with signals_held():    # a run's files and row are written whole, or not at all
+                    del pending[f]
+                    on_result(res)
                 f.release()
                 nxt = submit()
                 if nxt is not None:
                     ac.add(nxt)
-        except BaseException:
-            # Ctrl-C (or SIGTERM): the variants that have finished by now are kept, the rest cancelled
-            with signals_held():
-                for f, t in list(pending.items()):
-                    if f.status in ("finished", "error"):
-                        del pending[f]
-                        on_result(self._result(f, t))
+        except KeyboardInterrupt:       # Ctrl-C (or SIGTERM): the runs the client has are kept
+            try:
+                self._keep_finished(pending, on_result)
+            finally:
                 self.client.cancel(list(pending))
             raise
+        except BaseException:
+            self.client.cancel(list(pending))
+            raise
+
+    def _keep_finished(self, pending: dict[Any, VariantTask], on_result: OnResult) -> None:
+        """After a Ctrl-C: pass on the results of the runs that have finished by now (fetched
+        outside the signal hold, so that a second Ctrl-C stops a slow fetch); the others stay in
+        ``pending`` to be cancelled."""
+        for f, t in list(pending.items()):
+            if f.status not in ("finished", "error"):
+                continue
+            res = self._result(f, t)
+            with signals_held():
+                del pending[f]
+                on_result(res)
 
     @staticmethod
     def _result(f: Any, t: VariantTask) -> VariantResult:
@@ -197,20 +214,23 @@ class OnDask:
             if x is not None:
                 try:
                     x.close()
-                except Exception:   # closing after a failure: nothing more to report
+                except BaseException:   # closing after a failure or a Ctrl-C: nothing more to report
                     pass
 
 
 @contextlib.contextmanager
 def _children_ignore_sigint() -> Iterator[None]:
-    """The local cluster's worker processes start with SIGINT ignored (a started process keeps
-    an ignored signal ignored): a Ctrl-C in the terminal goes to the whole process group, and the
-    workers would each die of it with a traceback while the client stops them itself. (The
-    cluster's own logs are silenced below CRITICAL: a worker's failure reaches the summary as a
-    failed run, and at the shutdown after a Ctrl-C a worker logs its lost scheduler as an error
-    with a traceback.)"""
-    if threading.current_thread() is not threading.main_thread():
-        yield
+    """SIGINT ignored while the local cluster starts, so that its worker processes start with it
+    ignored (an exec'd process keeps an ignored signal ignored): a Ctrl-C in the terminal goes to
+    the whole process group, and the workers would each die of it with a traceback while the
+    client stops them itself. The price: a Ctrl-C in those seconds of start-up is ignored (the
+    signal mask is no substitute: the cluster spawns its workers from a thread it already had).
+
+    (The cluster's logs are silenced below CRITICAL, the scheduler's in this process too, until
+    the cluster is closed: a worker's failure reaches the summary as a failed run, and at the
+    shutdown after a Ctrl-C a worker logs its lost scheduler as an error with a traceback.)"""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is None:
+        yield       # (None: a handler not set from Python, which could not be put back: left alone)
         return
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:

@@ -218,18 +218,20 @@ def _run_json(path: Path) -> tuple[float | None, dict[str, float] | None]:
 
 
 def _check_rate(path: Path, rate: float, run_rate: float | None, meas_ts: list[float], warn: Warn) -> None:
-    """Warn when a ``--rate`` given differs by more than 1 % from the run's own (``run.json``) or,
-    without one, from the measurement frames' median spacing: the signals' time axis k T_s would
-    then be stretched by the ratio."""
+    """Warn when a ``--rate`` given differs from the run's own (``run.json``) by more than 1 %:
+    the signals' time axis k T_s is then stretched by the ratio. Without run.json, the rate the
+    measurement frames suggest, their count over their time span, is a weaker witness (a wall-clock
+    run's frames jitter; lost frames lower it): warned past 5 %."""
     if run_rate is not None and math.isfinite(run_rate) and run_rate > 0:
-        other, where = run_rate, "the run's (run.json)"
-    elif len(meas_ts) >= 2 and (spacing := float(np.median(np.diff(meas_ts)))) > 0:
-        other, where = 1.0 / spacing, "the measurement frames' spacing"
-    else:
-        return
-    if abs(rate / other - 1.0) > 0.01:
-        warn(f"{path}: --rate {rate:g} Hz differs from {where} {other:g} Hz: the signals' time axis is "
-             f"stretched by {other / rate:.4g}")
+        if abs(rate / run_rate - 1.0) > 0.01:
+            warn(f"{path}: --rate {rate:g} Hz differs from the run's (run.json) {run_rate:g} Hz: the "
+                 f"signals' time axis is stretched by {run_rate / rate:.4g}")
+    elif len(meas_ts) >= 10 and (span := meas_ts[-1] - meas_ts[0]) > 0:
+        seen = (len(meas_ts) - 1) / span
+        if abs(rate / seen - 1.0) > 0.05:
+            warn(f"{path}: --rate {rate:g} Hz differs from the {seen:.6g} Hz that the measurement frames "
+                 f"suggest ({len(meas_ts)} over {span:.6g} s): if it is not the run's rate, the signals' "
+                 f"time axis is stretched by {seen / rate:.4g}")
 
 
 def _sample_rate(path: Path, rate: float | None, meas_ts: list[float]) -> float:
