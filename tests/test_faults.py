@@ -326,6 +326,7 @@ def test_a_crashing_node_leaves_a_complete_trace_and_says_so(tmp_path, monkeypat
 
 
 @pytest.mark.slow
+@pytest.mark.interpreter
 def test_sigterm_ends_a_run_with_every_frame_in_the_trace(tmp_path):
     """SIGTERM to `hil run`: non-zero exit, no traceback, run.json ended = terminated, and the
     trace holds one measurement frame per sample done (nothing sent is lost)."""

@@ -80,6 +80,7 @@ def test_a_short_table_is_drawn_whole():
 
 
 @pytest.mark.slow
+@pytest.mark.interpreter
 def test_the_figure_worker_draws_a_runs_figures(tmp_path):
     run_experiment(load_experiment("hgo_sensored_step").truncated(0.3), tmp_path / "a", figures=False)
     w = figure_worker.FigureWorker()

@@ -99,6 +99,7 @@ def test_compiled_kernels_are_the_scalar_kernels():
     ("hgo_fig3_4", ("Tel_SpeedEst", "Tel_SpeedEst2", "Tru_Speed", "Pwm_DutyA")),
     ("eckf_exp_fig7", ("Tel_SpeedEst", "Tel_FluxEst", "Tru_Speed", "Pwm_DutyA"))])
 @pytest.mark.slow
+@pytest.mark.interpreter
 def test_a_rig_run_is_the_same_with_either_kernel(tmp_path, monkeypatch, preset, signals):
     """Both benches in closed loop (the ECKF one sensorless on the ECKF) with every kernel
     compiled and with every kernel in Python: the same drive. The kernels agree to rounding

@@ -196,11 +196,13 @@ def check_killed_target(tmp_path, bus: str) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.interpreter
 def test_killed_target_sends_the_bench_to_its_safe_state(tmp_path):
     check_killed_target(tmp_path, f"hil_uds:t{uuid.uuid4().hex[:8]}")
 
 
 @pytest.mark.slow
+@pytest.mark.interpreter
 @pytest.mark.parametrize("sig, rc, ended", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
 def test_interrupted_rig_closes_the_trace(tmp_path, sig, rc, ended):
     """Ctrl-C, or SIGTERM (a CI job cancelled, systemd, timeout): the nodes go safe, the trace is

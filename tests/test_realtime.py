@@ -205,6 +205,7 @@ def test_wall_clock_rig_logs_every_frame(tmp_path, in_bench):
 
 
 @pytest.mark.slow
+@pytest.mark.interpreter
 def test_interrupted_wall_clock_rig_keeps_every_frame(tmp_path):
     """Ctrl-C in a wall-clock run with the logger in the bench's process: the frames spooled so far
     are written, the trace is complete, no traceback."""

@@ -289,6 +289,7 @@ def test_without_dask_a_sweep_runs_in_process_and_says_so(tmp_path, monkeypatch,
 
 
 @pytest.mark.slow
+@pytest.mark.interpreter
 def test_ctrl_c_on_a_local_cluster_keeps_the_finished_variants_and_prints_no_traceback(tmp_path):
     """Ctrl-C in a terminal goes to the whole process group: the client, and the cluster's workers
     (which start with SIGINT ignored). The sweep stops with status 130, no traceback, and every
