@@ -179,8 +179,9 @@ def test_killed_target_on_vcan0(tmp_path):
 def test_a_tiny_logger_buffer_gives_a_loud_exact_loss_report(tmp_path):
     """The logger's socket with a 2 KiB receive buffer (a couple of frames): the kernel drops
     frames, the run says how many per ID (what the nodes sent against the trace), the kernel's
-    own counter (SO_RXQ_OVFL) agrees, and hil rig exits 1 with a warning, no traceback. (0.05 s:
-    measured in the guest, 227 of 892 frames lost, 55 s; 0.2 s took 146 s for no more evidence.)"""
+    own counter (SO_RXQ_OVFL) agrees, and hil rig exits 1 with a warning, no traceback. The run
+    goes to its end: a lost measurement frame no longer leaves the bench waiting for a horizon
+    until the 120 s silence timeout (it stopped at sample 81 of 200, "ended": "timeout")."""
     from hil.traces.readers import read_frames
     out = tmp_path / "tiny"
     r = subprocess.run([sys.executable, "-m", "hil", "rig", "hgo_sensored_step", "--bus", "socketcan:vcan0",
@@ -189,6 +190,8 @@ def test_a_tiny_logger_buffer_gives_a_loud_exact_loss_report(tmp_path):
     assert r.returncode == 1 and "Traceback" not in r.stdout + r.stderr, (r.stdout, r.stderr)
     assert "warning: the trace lost" in r.stderr and "trace_complete: false" in r.stderr
     m = json.loads((out / "metrics.json").read_text())
+    assert json.loads((out / "run.json").read_text())["ended"] == "completed", r.stdout
+    assert m["samples"] == 200
     loss = m["frame_loss"]
     assert m["trace_complete"] is False and loss["lost_total"] > 0
     in_trace = sum(1 for _ in read_frames(out / "trace.blf"))

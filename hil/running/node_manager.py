@@ -73,6 +73,7 @@ class ManagerProcess(NodeProcess):
         self.ticked = -1
         self.announced = -1         # the horizon last said in a HIL_Status
         self.k_seen = -1
+        self.unstalled = 0          # horizons moved on after a lost measurement (:meth:`_unstall`)
         self.stats_extra: dict = {}         # written with the statistics (the logger's record, ...)
         meas = self.codec[self.plan.can.layout.meas]
         self._meas_id, self._bsts = meas.frame_id, self.codec["BENCH_Status"]
@@ -144,12 +145,29 @@ class ManagerProcess(NodeProcess):
                 last_hb = now
             if msg is not None and msg.arbitration_id in from_bench:
                 last_frame = now
+            if msg is None and self.lockstep and self.k_seen >= 0:
+                self._unstall()
             if msg is None or now - checked >= 0.5:        # the bench's silence, not the bus's
                 checked = now
                 if self._bench_lost(now - last_frame, t0):
                     return self._bench_exit()
             if msg is not None and (code := self.on_frame(msg)) is not None:
                 return code
+
+    def _unstall(self) -> None:
+        """Lockstep, the bus silent for 50 ms after the logger's socket dropped frames: the bench
+        may be waiting for a horizon that its lost measurement frame would have moved, and nobody
+        would send another (it stood until LOCKSTEP_SILENCE, 120 s, and ended in a timeout). The
+        horizon moves on by the look-ahead, and HIL_Status says so. Without drops the horizon
+        follows the measurements alone, so a run without loss (the deterministic trace) never
+        takes this path."""
+        if self.socket is None or not self.socket.drops or self.ticked >= self.n - 1:
+            return
+        self.tick_to(self.ticked + self.lookahead)
+        if self.announced < self.ticked and self.man.state == ManagerState.RUNNING:
+            self.man.send_status(self.ticked)
+            self.announced = self.ticked
+        self.unstalled += 1
 
     def on_frame(self, msg: can.Message) -> int | None:
         """Record one frame and :meth:`follow` it."""
@@ -243,7 +261,8 @@ class ManagerProcess(NodeProcess):
             print(f"node manager: keeping the decoded rows: {exc}", file=sys.stderr)
         stats = self.rec.stats()
         stats.update({"exit": code, "frame_ids": {str(k): v for k, v in self.rec.frame_ids.items()},
-                      "wall_s": wall_s, "samples_seen": self.k_seen + 1, "lookahead": self.lookahead})
+                      "wall_s": wall_s, "samples_seen": self.k_seen + 1, "lookahead": self.lookahead,
+                      "horizon_unstalled": self.unstalled})
         stats.update(self.stats_extra)
         if self.socket is not None:
             stats["logger_socket"] = self.socket.as_dict()
