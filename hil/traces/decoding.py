@@ -8,6 +8,7 @@ whole trace has been read.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from collections import Counter
@@ -208,7 +209,8 @@ def _run_json(path: Path) -> tuple[float | None, dict[str, float] | None]:
     if (path.parent / "run.json").is_file():      # the run's own rate and sensor calibration
         try:
             run = json.loads((path.parent / "run.json").read_text())
-            rate = float(run["board"]["f_s"])
+            with contextlib.suppress(KeyError, TypeError, ValueError):   # the calibration may still be there
+                rate = float(run["board"]["f_s"])
             from hil.experiment import Experiment
             from hil.running import build
             calibration = build.calibration_dict(Experiment.from_dict(run["experiment"]))
