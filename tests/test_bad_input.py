@@ -318,6 +318,21 @@ def test_plot_warns_when_rate_contradicts_the_run(runs, tmp_path, capsys):
     assert rc == 0 and "that the measurement frames suggest" in warnings(err)[0], err
     rc, _, err = cli(capsys, "plot", alone, "--rate", str(f_s))
     assert rc == 0 and not err, err
+    # a run.json without the rate still gives the calibration: the same signals as the run's own
+    no_rate = tmp_path / "no-rate"
+    no_rate.mkdir()
+    (no_rate / "trace.log").write_bytes((runs["log"] / "trace.log").read_bytes())
+    run = json.loads((runs["log"] / "run.json").read_text())
+    del run["board"]["f_s"]
+    (no_rate / "run.json").write_text(json.dumps(run))
+    rc, _, err = cli(capsys, "plot", no_rate / "trace.log", "--rate", str(f_s), "--export", tmp_path / "a.npz")
+    assert rc == 0, err
+    rc, _, err = cli(capsys, "plot", runs["log"] / "trace.log", "--export", tmp_path / "b.npz")
+    assert rc == 0, err
+    with np.load(tmp_path / "a.npz") as a, np.load(tmp_path / "b.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for n in a.files:
+            np.testing.assert_array_equal(a[n], b[n], err_msg=n)
 
 
 # -- arguments of every subcommand --------------------------------------------------------------------
