@@ -74,6 +74,7 @@ class ManagerProcess(NodeProcess):
         self.announced = -1         # the horizon last said in a HIL_Status
         self.k_seen = -1
         self.unstalled = 0          # horizons moved on after a lost measurement (:meth:`_unstall`)
+        self._unstalled_at = -1     # the measurement last seen when it did
         self.stats_extra: dict = {}         # written with the statistics (the logger's record, ...)
         meas = self.codec[self.plan.can.layout.meas]
         self._meas_id, self._bsts = meas.frame_id, self.codec["BENCH_Status"]
@@ -158,12 +159,16 @@ class ManagerProcess(NodeProcess):
         """Lockstep, the bus silent for 50 ms after the logger's socket dropped frames: the bench
         may be waiting for a horizon that its lost measurement frame would have moved, and nobody
         would send another (it stood until LOCKSTEP_SILENCE, 120 s, and ended in a timeout). The
-        horizon moves on by the look-ahead, and HIL_Status says so. Without drops the horizon
+        horizon moves on by the look-ahead (at most twice the look-ahead past the last
+        measurement seen, once per measurement), and HIL_Status says so. Without drops the horizon
         follows the measurements alone, so a run without loss (the deterministic trace) never
         takes this path."""
-        if self.socket is None or not self.socket.drops or self.ticked >= self.n - 1:
-            return
-        self.tick_to(self.ticked + self.lookahead)
+        if (self.socket is None or not self.socket.drops or self.ticked >= self.n - 1
+                or self.k_seen == self._unstalled_at):
+            return      # once per measurement seen: a silence for another reason does not run away
+        self._unstalled_at = self.k_seen
+        if self.announced >= self.ticked:       # (else saying the horizon again is enough)
+            self.tick_to(min(self.ticked + self.lookahead, self.k_seen + 2 * self.lookahead))
         if self.announced < self.ticked and self.man.state == ManagerState.RUNNING:
             self.man.send_status(self.ticked)
             self.announced = self.ticked
