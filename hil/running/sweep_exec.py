@@ -169,10 +169,7 @@ class OnDask:
         ac = as_completed(first)
         try:
             for f in ac:
-                res = self._result(f, pending[f])
-                with signals_held():    # a run's files and row are written whole, or not at all
-                    del pending[f]
-                    on_result(res)
+                self._hand_on(f, pending, on_result)
                 f.release()
                 nxt = submit()
                 if nxt is not None:
@@ -191,13 +188,18 @@ class OnDask:
         """After a Ctrl-C: pass on the results of the runs that have finished by now (fetched
         outside the signal hold, so that a second Ctrl-C stops a slow fetch); the others stay in
         ``pending`` to be cancelled."""
-        for f, t in list(pending.items()):
-            if f.status not in ("finished", "error"):
-                continue
-            res = self._result(f, t)
-            with signals_held():
-                del pending[f]
-                on_result(res)
+        for f in list(pending):
+            if f.status in ("finished", "error"):
+                self._hand_on(f, pending, on_result)
+
+    def _hand_on(self, f: Any, pending: dict[Any, VariantTask], on_result: OnResult) -> None:
+        """Fetch the result of ``f`` (signals free: a Ctrl-C may stop a slow fetch), then take it
+        out of ``pending`` and pass it on with signals held: a run's files and row are written
+        whole, or not at all."""
+        res = self._result(f, pending[f])
+        with signals_held():
+            del pending[f]
+            on_result(res)
 
     @staticmethod
     def _result(f: Any, t: VariantTask) -> VariantResult:
