@@ -6,7 +6,8 @@ Each round runs ``hil run PRESET --duration D`` once with the old checkout first
 ``PYTHONPATH`` and once with this one, alternating, and reads the sample loop's CPU time
 (``cpu_time_s`` in metrics.json: the loop alone, start-up and results excluded). Prints, per
 preset, the best and the median us/sample of each and their ratio (new/old). CPU time of one
-process, interleaved rounds: a busy machine slows both alike.
+process, interleaved rounds: a busy machine slows both alike. The runs start in a temporary
+directory: started in a checkout, ``python -m hil`` would import that checkout's code for both.
 """
 
 from __future__ import annotations
@@ -26,8 +27,9 @@ HERE = Path(__file__).resolve().parent.parent
 def one(root: Path, preset: str, duration: float, tmp: Path) -> float:
     env = dict(os.environ, PYTHONPATH=str(root))
     out = tmp / f"{preset}-{root.name}"
+    # cwd: not a checkout, whose directory ``python -m`` would put before PYTHONPATH on sys.path
     subprocess.run([sys.executable, "-m", "hil", "run", preset, "--duration", str(duration), "--out", str(out),
-                    "--no-figures", "--no-report", "--no-progress"], env=env, check=True, capture_output=True)
+                    "--no-figures", "--no-report", "--no-progress"], env=env, check=True, capture_output=True, cwd=tmp)
     m = json.loads((out / "metrics.json").read_text())
     return 1e6 * m["cpu_time_s"] / m["samples"]
 

@@ -83,8 +83,9 @@ def _digest_signals(path: Path) -> dict:
         return {k: hashlib.sha256(np.ascontiguousarray(z[k]).tobytes()).hexdigest() for k in sorted(z.files)}
 
 
-def _run(cmd: list[str], env: dict) -> None:
-    r = subprocess.run(cmd, env=env, capture_output=True, text=True)
+def _run(cmd: list[str], env: dict, cwd: str) -> None:
+    # cwd: not a checkout, whose directory ``python -m`` would put before PYTHONPATH on sys.path
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=cwd)
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({r.returncode}):\n{r.stderr[-2000:]}")
 
@@ -107,7 +108,7 @@ def digest(root: Path, presets: list[str], duration: float, rig: bool) -> dict:
             for mode, args in modes:
                 run_dir = Path(tmp) / f"{name}.{mode}"
                 _run([sys.executable, "-m", "hil", args[0], str(exp), "--out", str(run_dir),
-                      "--duration", str(duration), *args[1:]], env)
+                      "--duration", str(duration), *args[1:]], env, tmp)
                 for trace in sorted(run_dir.rglob("trace.blf")):
                     key = f"{name}:{mode}:{trace.parent.relative_to(run_dir)}"
                     entry = _digest_trace(trace, db)

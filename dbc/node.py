@@ -11,6 +11,7 @@ Frames are told apart by their message (frame ID on receive, record type once de
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import can
@@ -124,6 +125,13 @@ class BusNode:
         raise NotImplementedError
 
     # -- send --------------------------------------------------------------------------------
+    def poster(self, c: MessageCodec) -> Callable[[float, bytes], None] | None:
+        """``post(timestamp, payload)``: the bus's direct path to the trace for the frames of ``c``
+        where it has one (an in-process run's recorder takes them, :mod:`hil.interfaces.posted`),
+        else None: the node sends them as messages. Only for frames that no node receives."""
+        get = getattr(self.bus, "trace_poster", None)
+        return get(c) if get is not None else None
+
     def heartbeat(self, t: float, k: int, state: int, fault: int) -> None:
         """The node's status frame of sample ``k`` (its Seq, the sample, state and fault code)."""
         s = self._sts_msg

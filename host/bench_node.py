@@ -65,6 +65,7 @@ class BenchNode(BusNode):
         #: The frame IDs :meth:`handle` acts on (for the bus's acceptance filter).
         self.rx_ids: tuple[int, ...] = (self._id_pwm, self._id_ref, self._id_param)
         self._meas_msg, self._tru_msg = template(meas), template(tru)
+        self._post_tru = self.poster(tru)      # the truth straight to the trace (one process), or None
         self._protect_meas = Protector(meas.frame_id, meas.length).protect
         self._rx_pwm = self.rx["TGT_Pwm"].check
         tim = codec["BENCH_Timing"]
@@ -121,10 +122,13 @@ class BenchNode(BusNode):
             m.data = self._protect_meas(bytearray(self._enc_meas(seq, ia, ib, enc, torque, vdc, self.state, 0)))
         send(m)
         if k % self.truth_every == 0:
-            tr = self._tru_msg
-            tr.timestamp = t
-            tr.data = bytearray(self._enc_tru(seq, *b.truth()))
-            send(tr)
+            if self._post_tru is not None:
+                self._post_tru(t, self._enc_tru(seq, *b.truth()))
+            else:
+                tr = self._tru_msg
+                tr.timestamp = t
+                tr.data = bytearray(self._enc_tru(seq, *b.truth()))
+                send(tr)
         if k % self.status_every == 0:
             self.heartbeat(t, k, self.state, self.fault)
             if self.send_timing:

@@ -16,7 +16,9 @@ of thousands of frames per second in one process:
   the bus's filters (``can_filters``, ``set_filters``) act when a frame is delivered to its
   queue, as a CAN controller's acceptance filter or SocketCAN's kernel filter does, so a
   node that filters never sees the frames it does not want;
-- :meth:`LockstepVirtualBus.drain` takes every waiting frame at once (the recorder's way).
+- :meth:`LockstepVirtualBus.drain` takes every waiting frame at once (the recorder's way);
+- :meth:`LockstepVirtualBus.post_to` gives a sender a direct path to one receiver for the frames
+  only it takes (the recorder's telemetry and truth): :mod:`hil.interfaces.posted`.
 
 With a :class:`~hil.interfaces.wire.Wires` registered for its channel (:data:`WIRES`, by the
 in-process run), ``send`` queues the frame on its physical channel instead, and the frame reaches
@@ -34,10 +36,15 @@ import queue
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from can import Message
 from can.interfaces.virtual import VirtualBus, channels_lock
+
+from hil.interfaces.posted import posted_type
+
+if TYPE_CHECKING:
+    from dbc.codec import MessageCodec
 
 
 class _DequeQueue:
@@ -140,6 +147,7 @@ class LockstepVirtualBus(VirtualBus):
         self._apply_filters(self._filters)      # can_filters given to the constructor
         self.wire = WIRES.get(self.channel_id)
         self._deliver_to = self._deliver       # bound once: the wire calls it for every frame
+        self._posters: dict[int, Callable[[float, bytes], None]] = {}
 
     def send(self, msg: Message, timeout: float | None = None) -> None:
         if not self._open:
@@ -151,6 +159,31 @@ class LockstepVirtualBus(VirtualBus):
             wire.submit(self, self._deliver_to, _copy(msg, ts, data, True), data, ts)
             return
         self._fanout(msg, ts, data, None)
+
+    def post_to(self, receiver: LockstepVirtualBus, codecs: list[MessageCodec]) -> None:
+        """Send the frames of ``codecs`` to ``receiver`` alone, as posted frames
+        (:mod:`hil.interfaces.posted`): on the wire like any frame where there is one, else straight
+        into its queue. For frames no other bus on the channel takes (the caller knows); the
+        senders get the path from :meth:`trace_poster`."""
+        append, wire = receiver.queue.d.append, self.wire
+        for c in codecs:
+            frame = posted_type(c)
+            if wire is not None:
+                self._posters[c.frame_id] = self._wired_poster(frame, append)
+            else:
+                self._posters[c.frame_id] = lambda ts, data, frame=frame: append(frame(ts, data))
+
+    def _wired_poster(self, frame: type, append: Callable[[Any], None]) -> Callable[[float, bytes], None]:
+        submit = self.wire.submit
+
+        def post(ts: float, data: bytes) -> None:
+            submit(self, append, frame(ts, data), data, ts)
+        return post
+
+    def trace_poster(self, c: MessageCodec) -> Callable[[float, bytes], None] | None:
+        """``post(timestamp, payload)`` for the frames of ``c`` if :meth:`post_to` gave them a
+        direct path, else None (send them as messages)."""
+        return self._posters.get(c.frame_id)
 
     def _deliver(self, shared: Message) -> None:
         """A frame at its end of frame on the wire: to every receiver (``shared`` is stamped)."""

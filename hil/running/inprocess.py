@@ -1,7 +1,10 @@
 """The rig in one process: bench, target and experiment manager in lockstep virtual time.
 
 Every frame goes through a python-can bus (``virtual`` interface, one bus object per node
-on a channel private to the run) and the DBC codec, and the recorder logs every frame.
+on a channel private to the run) and the DBC codec, and the recorder logs every frame. The
+telemetry and truth frames, which only the recorder takes, go on the ``hil_virtual`` bus as posted
+frames (:mod:`hil.interfaces.posted`): through the bus and its wire time all the same, without
+a python-can ``Message`` for each; the trace is the same byte for byte.
 The samples run on the lockstep schedule of :mod:`hil.running.lockstep`.
 
 With ``[[faults]]`` in the experiment, each node's bus is wrapped in a
@@ -47,10 +50,13 @@ from hil.running.faults import FaultyBus
 from hil.running.lockstep import FaultHook, Lockstep
 from hil.running.plan import RunPlan
 from hil.running.progress import Progress
+from hil.running.realtime import heap_frozen
 from hil.running.xcp_session import XcpClient, XcpSession
 from hil.traces.recorder import TRACE_FORMATS, TraceRecorder
 
 IN_PROCESS_INTERFACES = ("hil_virtual", "virtual")
+#: The frames only the recorder takes, posted to it without a message (_InProcessRun._post_evaluation).
+POSTED = ("BENCH_Truth", "TGT_Telemetry")
 
 __all__ = ["IN_PROCESS_INTERFACES", "NodeCrashedError", "RunRecord", "RunResult", "Terminated", "free_channel",
            "run_experiment", "write_results"]
@@ -153,6 +159,7 @@ class _InProcessRun:
             self.recorder.sort = True
             for name, b in (("hil", self.hil_bus), ("bench", self.bench_bus), ("target", self.target_bus)):
                 self.wires.names[id(b)] = name
+        self._post_evaluation(xcp_client is None)
         self.wrapped: dict[str, FaultyBus] = {}
         if plan.faults:
             ids = {name: c.frame_id for name, c in codec.by_name.items()}
@@ -166,6 +173,8 @@ class _InProcessRun:
         self.target = nodes.target_node(plan, w.get("target", self.target_bus), codec, app,
                                         wire_time=self.wires is not None)
         self._filters()
+        for n in (self.bench, self.target):     # a posted frame must be one no node receives
+            assert not set(n.rx_ids) & {codec[m].frame_id for m in POSTED}, "a posted frame is received"
         self.xcp = (XcpSession(xcp_client, channel, interface, codec, self.target, [self.target_bus])
                     if xcp_client is not None else None)
         if self.xcp is not None and self.wires is not None:
@@ -176,6 +185,15 @@ class _InProcessRun:
         if x is not None and x.hold and xcp_client is None:
             # nothing can reach the in-process bus but a session function: no master to wait for
             x.hold_result = "no master (in one process only an xcp_client session can connect)"
+
+    def _post_evaluation(self, alone: bool) -> None:
+        """The telemetry and truth frames (:data:`POSTED`), which only the recorder takes, go to its
+        bus as posted frames (:mod:`hil.interfaces.posted`): on hil_virtual, without faults (a
+        faulty bus must see every frame it may drop or delay) and where no other bus joins the
+        channel (``alone``: no XCP master's session, whose bus would receive them too)."""
+        if self.interface == "hil_virtual" and alone and not self.plan.faults:
+            self.bench_bus.post_to(self.hil_bus, [self.codec["BENCH_Truth"]])
+            self.target_bus.post_to(self.hil_bus, [self.codec["TGT_Telemetry"]])
 
     def _filters(self) -> None:
         """Each node's acceptance filter: the frames its handle() acts on (the others, e.g. the
@@ -207,7 +225,8 @@ class _InProcessRun:
         main = threading.current_thread() is threading.main_thread()
         old_term = signal.signal(signal.SIGTERM, on_sigterm) if main else None
         try:
-            self._samples(loop, bar)
+            with heap_frozen():
+                self._samples(loop, bar)
         except Terminated:
             ended = "terminated"
         except KeyboardInterrupt:

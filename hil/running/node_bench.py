@@ -9,7 +9,6 @@ spin) and does not wait: duties that miss their period count as missing.
 
 from __future__ import annotations
 
-import contextlib
 import os
 import time
 from collections.abc import Callable
@@ -27,7 +26,7 @@ from hil.running.node import (
     NodeProcess,
     SharedBus,
 )
-from hil.running.realtime import Lateness, collector_off
+from hil.running.realtime import Lateness, collector_off, heap_frozen
 from host.bench_node import DONE, SAFE
 
 #: The messages the bench reads (the others are filtered out before they reach it).
@@ -131,7 +130,7 @@ class BenchProcess(NodeProcess):
         self.node.send_timing = self.wall   # BENCH_Timing with the heartbeat: jitter and overruns on the bus
         k, gc_record = 0, {}
         try:
-            with collector_off(gc_record) if self.wall else contextlib.nullcontext():
+            with collector_off(gc_record) if self.wall else heap_frozen():
                 self.deadline = time.perf_counter()     # after the collection that precedes the loop
                 k, code = self._loop()
         finally:

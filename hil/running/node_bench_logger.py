@@ -40,7 +40,7 @@ from hil.errors import OutputError
 from hil.running.node import EXIT_PEER_LOST, EXIT_STOPPED, EXIT_WRITE_ERROR
 from hil.running.node_bench import BENCH_READS, BenchProcess
 from hil.running.node_manager import ManagerProcess
-from hil.running.realtime import collector_off
+from hil.running.realtime import collector_off, heap_frozen
 from hil.traces.spool import FrameSpool
 
 SPIN_FIFO = 20e-6         # s: the same under SCHED_FIFO
@@ -102,7 +102,7 @@ class BenchLoggerProcess:
         interval = sys.getswitchinterval()
         try:
             sys.setswitchinterval(SWITCH_INTERVAL)
-            with collector_off(gc_record) if b.wall else contextlib.nullcontext():
+            with collector_off(gc_record) if b.wall else heap_frozen():
                 b.deadline = time.perf_counter()    # after the collection that precedes the loop
                 k, code = b._loop()
         finally:

@@ -32,6 +32,7 @@ from hil.running.node import (
     NodeProcess,
     process_alive,
 )
+from hil.running.realtime import heap_frozen
 from hil.traces.recorder import TRACE_FORMATS, TraceRecorder
 
 _BENCH_ENDED = (BenchState.SAFE, BenchState.FAULT, BenchState.DONE)
@@ -124,7 +125,8 @@ class ManagerProcess(NodeProcess):
         self.man.start(self.ticked)
         t0 = time.perf_counter()
         try:
-            code = self._loop()
+            with heap_frozen():
+                code = self._loop()
             self._drain_final()             # what is still in flight (the last duties, telemetry, statuses)
         except OutputError as exc:          # the trace cannot be written (a full disk): the run stops
             print(f"node manager: {exc}", file=sys.stderr)

@@ -10,7 +10,6 @@ DONE (or its own safe state).
 
 from __future__ import annotations
 
-import contextlib
 import time
 
 from dbc.protocol import BenchState, TargetFault
@@ -23,7 +22,7 @@ from hil.running.node import (
     PWM_WAIT,
     NodeProcess,
 )
-from hil.running.realtime import collector_off
+from hil.running.realtime import collector_off, heap_frozen
 
 #: The messages the target reads besides its layout's measurement frame (the others, the bench's
 #: ground truth among them, are filtered out before they reach it).
@@ -51,7 +50,7 @@ class TargetProcess(NodeProcess):
             return EXIT_STOPPED if self.stopped else EXIT_PEER_LOST
         code, gc_record = EXIT_DONE, {}
         try:
-            with collector_off(gc_record) if not self.lockstep else contextlib.nullcontext():
+            with collector_off(gc_record) if not self.lockstep else heap_frozen():
                 code = self._loop()
         finally:
             self._finish(code, gc_record)

@@ -144,6 +144,21 @@ def collector_off(record: dict) -> Iterator[None]:
             gc.enable()
 
 
+@contextlib.contextmanager
+def heap_frozen() -> Iterator[None]:
+    """The objects built before a lockstep loop frozen for it (``gc.freeze``), the collector left
+    on. A full collection walks every object of the process, about 130,000 after the imports
+    (numba's, cantools', numpy's) and the build: 25 ms on this project's VM, about every 0.7 s of
+    a 10 kHz run, some 6 % of its loop (docs/performance.md). Frozen, they are out of its way;
+    the young generations are collected as before, so a cycle the loop makes is still freed.
+    Unfrozen after the loop (a process that runs again, a sweep's, collects them as before)."""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 #: The lateness histogram's bin edges, in periods (the last bin is open).
 LATENESS_EDGES = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
 

@@ -23,6 +23,8 @@ import can
 import numpy as np
 from can.io import blf as _blf
 
+from hil.interfaces.posted import as_message
+
 # One CAN_FD_MESSAGE object: base header, V1 object header, CAN_FD_MSG_STRUCT (no padding).
 _FD_OBJ = np.dtype({
     "names": ["magic", "header_size", "header_version", "obj_size", "obj_type",
@@ -66,7 +68,7 @@ class BatchBLFWriter(can.BLFWriter):
             for x in msgs:
                 if type(x.channel) is not int:
                     x.channel = None
-                self.on_message_received(x)
+                self.on_message_received(as_message(x))
             return
         if ts is None:
             ts = np.fromiter(map(_TS, msgs), dtype=np.float64, count=m)

@@ -23,6 +23,7 @@ import numpy as np
 
 from dbc.codec import FrameDecodeError, MessageCodec, RigCodec
 from hil.errors import OutputError
+from hil.interfaces.posted import as_message
 from hil.traces.blf_batch import BatchBLFWriter
 from hil.traces.columns import ColumnStore, ColumnTable
 
@@ -199,7 +200,7 @@ class TraceRecorder:
                 # physical channels' numbers that the emulated wire set (ints, 0-based).
                 if type(msg.channel) is not int:
                     msg.channel = None
-                write(msg)
+                write(as_message(msg))
         err = np.fromiter(map(_ERR, msgs), dtype=bool, count=m)
         if err.any():       # error frames are in the trace, not in the signal tables
             self.error_frames += int(err.sum())
