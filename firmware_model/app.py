@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 from dbc.protocol import RefMode, TargetFault, TargetState
 from fastpath import kernel_for
 from firmware_model.boards import BoardProfile
-from firmware_model.estimators import Estimator, make_estimator
+from firmware_model.estimators import DETUNABLE, Estimator, build_estimator
 from firmware_model.estimators.current_model import CurrentModelObserver
 from firmware_model.foc import FieldOrientedController, FocConfig
 from firmware_model.ifoc import IndirectOrientation
@@ -163,20 +163,12 @@ class TargetApplication:
         self.T_meas = 0.0
         self.k_entered = 0
 
-    DETUNABLE = ("R_s", "R_R", "L_M", "L_sigma")
+    DETUNABLE = DETUNABLE
 
     def _make(self, name: str) -> Estimator:
-        """An estimator with its options; the option ``detune`` = {R_s: f, ...} gives it its own
-        model, the firmware model's parameters times the factors (a detuned estimator beside a
-        controller that keeps the nominal model)."""
-        opts = dict(self.cfg.estimator_options.get(name, {}))
-        detune = opts.pop("detune", {})
-        if not isinstance(detune, dict) or set(detune) - set(self.DETUNABLE) or not all(
-                isinstance(f, (int, float)) and f > 0 for f in detune.values()):
-            raise ValueError(f"estimator {name!r}: detune must map some of {', '.join(self.DETUNABLE)} "
-                             f"to positive factors, got {detune!r}")
-        model = replace(self.cfg.model, **{k: getattr(self.cfg.model, k) * f for k, f in detune.items()})
-        return make_estimator(name, model, self.T_s, **opts)
+        """An estimator with its options (:func:`~firmware_model.estimators.build_estimator`: the
+        option ``detune`` gives it its own model)."""
+        return build_estimator(name, self.cfg.model, self.T_s, self.cfg.estimator_options.get(name, {}))
 
     # -- inputs from other frames ---------------------------------------------------------
     def set_reference(self, mode: int, w_m_ref: float, psi_ref: float, load: float) -> None:

@@ -162,7 +162,7 @@ def test_a_bad_kernel_option_in_an_experiment_names_the_estimator(tmp_path):
     d = load_experiment("eckf_sensored_step").to_dict()
     d["target"]["estimators"] = ["eckf"]
     d["target"]["estimator_options"] = {"eckf": {"kernel": "gpu"}}
-    with pytest.raises(HilError, match="estimator 'eckf': kernel must be one of auto, python, numba"):
+    with pytest.raises(HilError, match=r"\[target.estimator_options\] eckf: kernel must be one of auto, python, numba"):
         run_experiment(Experiment.from_dict(d, "x.toml").truncated(0.01), tmp_path)
 
 

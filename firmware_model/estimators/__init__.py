@@ -10,6 +10,8 @@ feedback source. docs/plugins.md has the protocol and an example package.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import replace
 from typing import Any
 
 from firmware_model.estimators.base import Estimator, EstimatorFactory
@@ -35,5 +37,24 @@ def make_estimator(name: str, model: MotorModel, T_s: float, **options: Any) -> 
         raise ValueError(msg if msg.startswith(f"{name}:") else f"estimator {name!r}: {msg}") from None
 
 
-__all__ = ["ESTIMATORS", "GROUP", "Estimator", "EstimatorFactory", "EstimatorLoadError", "PluginEstimator",
-           "available", "make_estimator", "resolve", "source_of"]
+#: The motor-model parameters the option ``detune`` may scale.
+DETUNABLE = ("R_s", "R_R", "L_M", "L_sigma")
+
+
+def build_estimator(name: str, model: MotorModel, T_s: float, options: Mapping[str, Any]) -> Estimator:
+    """The estimator ``name`` with its options as the target builds it: the option ``detune`` =
+    {R_s: f, ...} gives it its own model, ``model``'s parameters times the factors (a detuned
+    estimator beside a controller that keeps the nominal model); the others go to its factory.
+    ValueError naming the estimator for a bad option."""
+    opts = dict(options)
+    detune = opts.pop("detune", {})
+    if not isinstance(detune, dict) or set(detune) - set(DETUNABLE) or not all(
+            isinstance(f, (int, float)) and not isinstance(f, bool) and f > 0 for f in detune.values()):
+        raise ValueError(f"estimator {name!r}: detune must map some of {', '.join(DETUNABLE)} "
+                         f"to positive factors, got {detune!r}")
+    own = replace(model, **{k: getattr(model, k) * f for k, f in detune.items()})
+    return make_estimator(name, own, T_s, **opts)
+
+
+__all__ = ["DETUNABLE", "ESTIMATORS", "GROUP", "Estimator", "EstimatorFactory", "EstimatorLoadError", "PluginEstimator",
+           "available", "build_estimator", "make_estimator", "resolve", "source_of"]

@@ -22,6 +22,7 @@ from typing import Any
 
 from hil.errors import ExperimentError
 from hil.experiment.bus import resolve_can
+from hil.experiment.estimator_options import check_estimator_options
 from hil.experiment.keys import SCHEMA
 from hil.experiment.power_stage import resolve_power_stage, resolve_u_dc
 from hil.experiment.profiles import with_profile
@@ -146,6 +147,7 @@ class Experiment:
                 running = ", ".join(t["estimators"]) or "none"
                 raise ExperimentError(f"{src}: [target.estimator_options] {name}: expected a table "
                                       f"of options for one of the running estimators (running: {running})")
+        check_estimator_options(src, cfg)
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration (defaults filled in), as recorded in run.json."""
