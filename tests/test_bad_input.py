@@ -335,6 +335,27 @@ def test_plot_warns_when_rate_contradicts_the_run(runs, tmp_path, capsys):
             np.testing.assert_array_equal(a[n], b[n], err_msg=n)
 
 
+
+@pytest.mark.parametrize("f_s", [float("nan"), 0.0, -4000.0])
+def test_plot_does_not_take_a_run_json_rate_that_is_not_one(runs, tmp_path, capsys, f_s):
+    """A run.json edited by hand with board.f_s NaN, 0 or negative: warned about, and the
+    measurement frames' spacing gives the rate (as without run.json), not an error."""
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "trace.log").write_bytes((runs["log"] / "trace.log").read_bytes())
+    run = json.loads((runs["log"] / "run.json").read_text())
+    good = run["board"]["f_s"]
+    run["board"]["f_s"] = f_s
+    (bad / "run.json").write_text(json.dumps(run))      # json writes NaN as NaN, which it reads back
+    rc, _, err = cli(capsys, "plot", bad / "trace.log", "--export", tmp_path / "a.npz")
+    assert rc == 0, err
+    assert "board.f_s is" in err and "not a sample rate: not used" in err, err
+    rc, _, err = cli(capsys, "plot", runs["log"] / "trace.log", "--export", tmp_path / "b.npz")
+    assert rc == 0, err
+    with np.load(tmp_path / "a.npz") as a, np.load(tmp_path / "b.npz") as b:
+        np.testing.assert_allclose(a["t"], b["t"], rtol=1e-6)
+    assert good > 0
+
 # -- arguments of every subcommand --------------------------------------------------------------------
 BAD_ARGS = [
     (["run", PRESET, "--duration", "-1"], "argument --duration"),

@@ -162,7 +162,7 @@ def trace_signals(path: str | Path, dbc: str | Path = DBC_PATH, rate: float | No
         raise HilError(f"--rate {rate}: expected a positive sample rate in Hz")
     codec = RigCodec(dbc, protocol=False)
     rows, meas_ts = _decode_rows(path, codec, dbc, warn)
-    run_rate, calibration = _run_json(path)
+    run_rate, calibration = _run_json(path, warn)
     if rate is not None:
         _check_rate(path, rate, run_rate, meas_ts, warn)
     T_s = 1.0 / _sample_rate(path, run_rate if rate is None else rate, meas_ts)
@@ -202,15 +202,19 @@ def _decode_rows(path: Path, codec: RigCodec, dbc: str | Path, warn: Warn) -> tu
     return rows, meas_ts
 
 
-def _run_json(path: Path) -> tuple[float | None, dict[str, float] | None]:
+def _run_json(path: Path, warn: Warn) -> tuple[float | None, dict[str, float] | None]:
     """The sample rate and sensor calibration of the run from ``run.json`` beside the trace;
-    what it cannot give (no file, a bad one) is None."""
+    what it cannot give (no file, a bad one) is None. A ``board.f_s`` that is not a rate (NaN,
+    0, negative: a file edited by hand) is warned about and not used."""
     calibration = rate = None
     if (path.parent / "run.json").is_file():      # the run's own rate and sensor calibration
         try:
             run = json.loads((path.parent / "run.json").read_text())
             with contextlib.suppress(KeyError, TypeError, ValueError):   # the calibration may still be there
                 rate = float(run["board"]["f_s"])
+                if not (math.isfinite(rate) and rate > 0):
+                    warn(f"{path.parent / 'run.json'}: board.f_s is {rate:g}, not a sample rate: not used")
+                    rate = None
             from hil.experiment import Experiment
             from hil.running import build
             calibration = build.calibration_dict(Experiment.from_dict(run["experiment"]))
