@@ -24,8 +24,21 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent.parent
 
 
+def _env(root: Path) -> dict[str, str]:
+    return dict(os.environ, PYTHONPATH=str(root))
+
+
+def check_root(root: Path, tmp: Path) -> None:
+    """SystemExit unless ``python -m hil`` started as :func:`one` starts it imports ``root``'s code."""
+    r = subprocess.run([sys.executable, "-c", "import hil; print(hil.__file__)"], env=_env(root), cwd=tmp,
+                       capture_output=True, text=True, check=True)
+    got = Path(r.stdout.strip()).resolve()
+    if root not in got.parents:
+        raise SystemExit(f"ab_speed: {root} is not the code that runs (hil comes from {got}): is it a checkout?")
+
+
 def one(root: Path, preset: str, duration: float, tmp: Path) -> float:
-    env = dict(os.environ, PYTHONPATH=str(root))
+    env = _env(root)
     out = tmp / f"{preset}-{root.name}"
     # cwd: not a checkout, whose directory ``python -m`` would put before PYTHONPATH on sys.path
     subprocess.run([sys.executable, "-m", "hil", "run", preset, "--duration", str(duration), "--out", str(out),
@@ -41,11 +54,14 @@ def main() -> int:
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--duration", type=float, default=2.0)
     a = p.parse_args()
+    old = a.old.resolve()           # PYTHONPATH is read in the runs' directory, not this one
     res: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
+        for root in (old, HERE):
+            check_root(root, Path(tmp))
         for r in range(a.rounds):
             for preset in a.presets:
-                for tag, root in (("old", a.old), ("new", HERE)):
+                for tag, root in (("old", old), ("new", HERE)):
                     res.setdefault(preset, {}).setdefault(tag, []).append(one(root, preset, a.duration, Path(tmp)))
             print(f"round {r + 1}/{a.rounds} done", file=sys.stderr)
     for preset, d in res.items():

@@ -94,9 +94,14 @@ def digest(root: Path, presets: list[str], duration: float, rig: bool) -> dict:
     import cantools
     db = cantools.database.load_file(str(root / "dbc" / "rig.dbc"))
     env = dict(os.environ)
-    env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
+    env["PYTHONPATH"] = os.pathsep.join([str(root)] + [str(Path(q).resolve()) for q in
+                                                        env.get("PYTHONPATH", "").split(os.pathsep) if q])
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
+        r = subprocess.run([sys.executable, "-c", "import hil; print(hil.__file__)"], env=env, cwd=tmp,
+                           capture_output=True, text=True, check=True)
+        if root not in Path(r.stdout.strip()).resolve().parents:
+            raise SystemExit(f"equivalence: {root} is not the code that runs (hil comes from {r.stdout.strip()})")
         for name in presets:
             data = tomllib.loads((root / "experiments" / f"{name}.toml").read_text())
             data.setdefault("target", {})["report_timing"] = False
@@ -170,8 +175,9 @@ def main() -> int:
         for d in diffs:
             print("  " + d)
         return 1 if diffs else 0
-    presets = a.presets or sorted(p.stem for p in (a.root / "experiments").glob("*.toml"))
-    result = digest(a.root, presets, a.duration, a.rig)
+    root = a.root.resolve()         # PYTHONPATH is read in the runs' directory, not this one
+    presets = a.presets or sorted(p.stem for p in (root / "experiments").glob("*.toml"))
+    result = digest(root, presets, a.duration, a.rig)
     text = json.dumps(result, indent=1, sort_keys=True)
     if a.json:
         a.json.write_text(text)

@@ -336,7 +336,7 @@ def test_plot_warns_when_rate_contradicts_the_run(runs, tmp_path, capsys):
 
 
 
-@pytest.mark.parametrize("f_s", [float("nan"), 0.0, -4000.0])
+@pytest.mark.parametrize("f_s", [float("nan"), 0.0, -4000.0, True])
 def test_plot_does_not_take_a_run_json_rate_that_is_not_one(runs, tmp_path, capsys, f_s):
     """A run.json edited by hand with board.f_s NaN, 0 or negative: warned about, and the
     measurement frames' spacing gives the rate (as without run.json), not an error."""

@@ -23,7 +23,9 @@ def _with_options(preset: str, options: dict, **extra) -> dict:
     ({"hgo": {"kernel": "gpu"}}, "kernel must be one of auto, python, numba"),
     ({"hgo": {"detune": {"R_s": "x"}}}, "detune must map some of R_s, R_R, L_M, L_sigma to positive factors"),
     ({"hgo": {"detune": {"L_m": 2.0}}}, "detune must map"),
-    ({"adaptive": {"K_p": 20.0, "k": "fast"}}, "adaptive"),
+    ({"adaptive": {"K_p": 20.0, "k": "fast"}}, "'>=' not supported"),
+    ({"hgo": {"n_sub": float("inf")}}, "OverflowError"),       # not a ValueError: still the experiment's
+    ({"hgo": {"name": "hgo2"}}, "'name' is not an option"),
 ])
 def test_a_refused_option_is_an_error_of_the_experiment(options, fragment):
     with pytest.raises(ExperimentError) as e:

@@ -47,6 +47,9 @@ def build_estimator(name: str, model: MotorModel, T_s: float, options: Mapping[s
     estimator beside a controller that keeps the nominal model); the others go to its factory.
     ValueError naming the estimator for a bad option."""
     opts = dict(options)
+    if "name" in opts:
+        raise ValueError(f"estimator {name!r}: 'name' is not an option: an estimator is named by "
+                         f"[target] estimators")
     detune = opts.pop("detune", {})
     if not isinstance(detune, dict) or set(detune) - set(DETUNABLE) or not all(
             isinstance(f, (int, float)) and not isinstance(f, bool) and f > 0 for f in detune.values()):

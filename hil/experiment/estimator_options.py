@@ -1,16 +1,18 @@
 """``[target.estimator_options]`` checked when the experiment is loaded, not when it runs.
 
 An estimator's options are its factory's keyword arguments: only the factory knows them. So
-each running estimator is built once with its options, as the target builds it
+each running estimator is built with its options, as the target builds it
 (:func:`firmware_model.estimators.build_estimator`, on the firmware's model and the board's
-sample time), and what it refuses is the experiment's error, naming the key. A sweep's
-variants are validated at load (:func:`hil.experiment.sweeps.validated_points`), so a grid value
-an estimator refuses stops the sweep before its first run, not at its turn.
+sample time), and what it refuses (whatever it raises) is the experiment's error, naming the
+estimator's option table. The sweep points validated at load
+(:func:`hil.experiment.sweeps.validated_points`: every variant and grid point up to 2000, draw 0
+of a Monte Carlo study) are checked too, so a grid value an estimator refuses stops the sweep
+before its first run, not at its turn; a Monte Carlo draw it refuses fails its own row.
 
 Built-in estimators are built with ``kernel = "python"`` unless the options name a kernel: the
 options are the same either way, and the check then loads no compiled kernel (the first
-ECKF's numba kernels take about 0.25 s). The builds are cached by their inputs, so a sweep whose
-variants share their options pays once.
+ECKF's numba kernels take about 0.25 s). The builds are cached by their inputs in each process,
+so a sweep whose variants share their options pays once.
 """
 
 from __future__ import annotations
@@ -64,6 +66,8 @@ def _refusal(name: str, options: dict[str, Any], motor: str, model: str, board: 
         build_estimator(name, firmware, get_board(board).T_s, opts)
     except ValueError as exc:
         return str(exc).removeprefix(f"estimator {name!r}: ").removeprefix(f"{name}: ")
+    except Exception as exc:    # what else a factory raises for a value (OverflowError for inf, ...)
+        return f"{type(exc).__name__}: {exc}"
     return None
 
 

@@ -211,9 +211,10 @@ def _run_json(path: Path, warn: Warn) -> tuple[float | None, dict[str, float] | 
         try:
             run = json.loads((path.parent / "run.json").read_text())
             with contextlib.suppress(KeyError, TypeError, ValueError):   # the calibration may still be there
-                rate = float(run["board"]["f_s"])
+                f_s = run["board"]["f_s"]
+                rate = float("nan") if isinstance(f_s, bool) else float(f_s)
                 if not (math.isfinite(rate) and rate > 0):
-                    warn(f"{path.parent / 'run.json'}: board.f_s is {rate:g}, not a sample rate: not used")
+                    warn(f"{path.parent / 'run.json'}: board.f_s is {f_s!r}, not a sample rate: not used")
                     rate = None
             from hil.experiment import Experiment
             from hil.running import build
