@@ -242,7 +242,8 @@ def main() -> None:
     if a.repeat < 1 or (a.before is not None and not (a.before / "hil" / "__init__.py").is_file()):
         ap.error("--repeat must be >= 1 and --before a checkout of the rig (with hil/__init__.py)")
     only = [s.strip() for s in a.only.split(",")] if a.only else None
-    res = measure(versions_of(a.before), a.repeat, only, not a.no_presets)
+    before = a.before.resolve() if a.before is not None else None   # PYTHONPATH is read in the runs' cwd
+    res = measure(versions_of(before), a.repeat, only, not a.no_presets)
     print_tables(res)
     a.json.parent.mkdir(parents=True, exist_ok=True)
     a.json.write_text(json.dumps(res, indent=2) + "\n")
