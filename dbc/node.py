@@ -125,12 +125,21 @@ class BusNode:
         raise NotImplementedError
 
     # -- send --------------------------------------------------------------------------------
-    def poster(self, c: MessageCodec) -> Callable[[float, bytes], None] | None:
-        """``post(timestamp, payload)``: the bus's direct path to the trace for the frames of ``c``
-        where it has one (an in-process run's recorder takes them, :mod:`hil.interfaces.posted`),
-        else None: the node sends them as messages. Only for frames that no node receives."""
+    def evaluation_sender(self, c: MessageCodec) -> Callable[[float, bytes], None]:
+        """``send(timestamp, payload)`` for an evaluation frame of ``c``, one that no node receives
+        (telemetry, truth): the bus's direct path to the trace where it has one (an in-process
+        run's recorder takes them, :mod:`hil.interfaces.posted`), else a message of ``c`` sent."""
         get = getattr(self.bus, "trace_poster", None)
-        return get(c) if get is not None else None
+        post = get(c) if get is not None else None
+        if post is not None:
+            return post
+        msg = template(c)
+
+        def send(ts: float, data: bytes) -> None:
+            msg.timestamp = ts
+            msg.data = bytearray(data)
+            self.bus.send(msg)
+        return send
 
     def heartbeat(self, t: float, k: int, state: int, fault: int) -> None:
         """The node's status frame of sample ``k`` (its Seq, the sample, state and fault code)."""

@@ -84,8 +84,8 @@ class TargetNode(BusNode):
         self.k_manager = -1             # sample at which HIL_Status was last seen
         self.safe_at: int | None = None
         self.bench_state = BenchState.INIT
-        self._pwm_msg, self._tel_msg = template(pwm), template(tel)
-        self._post_tel = self.poster(tel)      # the telemetry straight to the trace (one process), or None
+        self._pwm_msg = template(pwm)
+        self._send_tel = self.evaluation_sender(tel)
         self.done = False           # the bench reported the end of the run (or a fault)
         self.overruns = 0
         self.turnaround_us = 0.0
@@ -233,16 +233,10 @@ class TargetNode(BusNode):
         self.samples += 1
         if k % self.telemetry_every == 0:
             w_meas, w1, psi1, w2, psi2, idr, iqr, i_d, i_q = app.telemetry()
-            data = self._enc_tel(k & 0xFFFF, app.state, app.fault, ta if self.report_timing else 0.0,
-                                 self.overruns if self.report_timing else 0,
-                                 w_meas, w1, psi1, w2, psi2, idr, iqr, i_d, i_q)
-            if self._post_tel is not None:
-                self._post_tel(ts, data)
-            else:
-                t = self._tel_msg
-                t.timestamp = ts
-                t.data = bytearray(data)
-                self.bus.send(t)
+            self._send_tel(ts, self._enc_tel(k & 0xFFFF, app.state, app.fault,
+                                             ta if self.report_timing else 0.0,
+                                             self.overruns if self.report_timing else 0,
+                                             w_meas, w1, psi1, w2, psi2, idr, iqr, i_d, i_q))
         if k % self.status_every == 0:
             self.heartbeat(ts, k, app.state, app.fault)
         if self.xcp is not None:

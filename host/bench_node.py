@@ -64,8 +64,8 @@ class BenchNode(BusNode):
         self._id_pwm = self._pwm.frame_id
         #: The frame IDs :meth:`handle` acts on (for the bus's acceptance filter).
         self.rx_ids: tuple[int, ...] = (self._id_pwm, self._id_ref, self._id_param)
-        self._meas_msg, self._tru_msg = template(meas), template(tru)
-        self._post_tru = self.poster(tru)      # the truth straight to the trace (one process), or None
+        self._meas_msg = template(meas)
+        self._send_tru = self.evaluation_sender(tru)
         self._protect_meas = Protector(meas.frame_id, meas.length).protect
         self._rx_pwm = self.rx["TGT_Pwm"].check
         tim = codec["BENCH_Timing"]
@@ -122,13 +122,7 @@ class BenchNode(BusNode):
             m.data = self._protect_meas(bytearray(self._enc_meas(seq, ia, ib, enc, torque, vdc, self.state, 0)))
         send(m)
         if k % self.truth_every == 0:
-            if self._post_tru is not None:
-                self._post_tru(t, self._enc_tru(seq, *b.truth()))
-            else:
-                tr = self._tru_msg
-                tr.timestamp = t
-                tr.data = bytearray(self._enc_tru(seq, *b.truth()))
-                send(tr)
+            self._send_tru(t, self._enc_tru(seq, *b.truth()))
         if k % self.status_every == 0:
             self.heartbeat(t, k, self.state, self.fault)
             if self.send_timing:

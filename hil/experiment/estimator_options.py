@@ -20,7 +20,6 @@ from __future__ import annotations
 import functools
 import inspect
 import json
-from dataclasses import replace
 from typing import Any
 
 from hil.errors import ExperimentError
@@ -52,12 +51,10 @@ def _refusal(name: str, options: dict[str, Any], motor: str, model: str, board: 
     """What building the estimator with ``options`` raised, or None if it built."""
     from firmware_model.boards import get_board
     from firmware_model.estimators import build_estimator, resolve
-    from firmware_model.machine_model import MotorModel
+    from hil.running.build import firmware_model_of
     from host.motor_params import get_motor
 
-    m = get_motor(motor)        # the firmware's model as hil.running.build makes it
-    firmware = MotorModel(m.R_s, m.L_sigma, m.L_M, m.R_R, m.p, m.J, m.F)
-    firmware = replace(firmware, **{k: getattr(firmware, k) * f for k, f in json.loads(model).items()})
+    firmware = firmware_model_of(get_motor(motor), json.loads(model))
     factory, src = resolve(name)
     opts = dict(options)
     if src.kind == "built-in" and "kernel" not in opts and _takes(factory, "kernel"):

@@ -55,7 +55,8 @@ from hil.running.xcp_session import XcpClient, XcpSession
 from hil.traces.recorder import TRACE_FORMATS, TraceRecorder
 
 IN_PROCESS_INTERFACES = ("hil_virtual", "virtual")
-#: The frames only the recorder takes, posted to it without a message (_InProcessRun._post_evaluation).
+#: The frames only the recorder takes, the bench's and the target's, posted to it without a message
+#: (_InProcessRun._post_evaluation).
 POSTED = ("BENCH_Truth", "TGT_Telemetry")
 
 __all__ = ["IN_PROCESS_INTERFACES", "NodeCrashedError", "RunRecord", "RunResult", "Terminated", "free_channel",
@@ -189,11 +190,12 @@ class _InProcessRun:
     def _post_evaluation(self, alone: bool) -> None:
         """The telemetry and truth frames (:data:`POSTED`), which only the recorder takes, go to its
         bus as posted frames (:mod:`hil.interfaces.posted`): on hil_virtual, without faults (a
-        faulty bus must see every frame it may drop or delay) and where no other bus joins the
-        channel (``alone``: no XCP master's session, whose bus would receive them too)."""
+        faulty bus must see every frame it may drop or delay) and only where the run's three buses
+        are the channel's (``alone``: no XCP master's session; its buses filter these frames out,
+        but they are not the run's to vouch for)."""
         if self.interface == "hil_virtual" and alone and not self.plan.faults:
-            self.bench_bus.post_to(self.hil_bus, [self.codec["BENCH_Truth"]])
-            self.target_bus.post_to(self.hil_bus, [self.codec["TGT_Telemetry"]])
+            for sender, name in zip((self.bench_bus, self.target_bus), POSTED, strict=True):
+                sender.post_to(self.hil_bus, [self.codec[name]])
 
     def _filters(self) -> None:
         """Each node's acceptance filter: the frames its handle() acts on (the others, e.g. the
